@@ -1,0 +1,1 @@
+"""Byte-level protocols (python-can and the standard library only)."""

@@ -1,0 +1,1 @@
+"""Hardware abstraction layer: arm backends and skin sources. Imports drivers, never skind."""

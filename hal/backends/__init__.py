@@ -1,0 +1,1 @@
+"""HAL backends, imported lazily through hal.registry."""
