@@ -1,0 +1,183 @@
+"""The HAL contract: an arm backend with an explicit lifecycle and non-raising read/write.
+
+Lifecycle (ros2_control style)::
+
+    UNCONFIGURED --configure()--> INACTIVE --activate()--> ACTIVE
+    ACTIVE --deactivate()--> INACTIVE --shutdown()--> FINALIZED
+
+``configure``/``activate`` may raise :class:`HardwareInitError`; inside the loop ``read`` and
+``write`` never raise: they return a :class:`HalStatus` and keep the error text in
+``last_error``. All quantities are SI (rad, rad/s, N·m, s) in joint order 1..n.
+"""
+
+from __future__ import annotations
+
+import enum
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hal.errors import HardwareInitError
+
+FloatArray = NDArray[np.float64]
+
+
+class HalStatus(enum.IntEnum):
+    """Outcome of one read or write."""
+
+    OK = 0
+    #: no new state this cycle (the robot's packet was late); the loop keeps its rate.
+    TIMEOUT = 1
+    #: the backend hit an error it reports in ``last_error``; the daemon goes to ``fault``.
+    ERROR = 2
+    #: the link to the robot is lost; the backend may come back after ``recover``.
+    DISCONNECTED = 3
+
+
+class Lifecycle(enum.Enum):
+    """Lifecycle states of a backend."""
+
+    UNCONFIGURED = "unconfigured"
+    INACTIVE = "inactive"
+    ACTIVE = "active"
+    FINALIZED = "finalized"
+
+
+class ClockKind(enum.Enum):
+    """Who paces the loop."""
+
+    #: ``read`` blocks until the robot's next packet (libfranka's readOnce): the HAL's clock.
+    HAL = "hal"
+    #: simulated time advanced by ``write`` (lockstep): the loop never sleeps.
+    SIM = "sim"
+    #: the loop paces itself with the host's monotonic clock (hybrid sleep-then-spin timer).
+    HOST = "host"
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """What a backend must know of the arm, in plain types (built by skind from its config).
+
+    Attributes:
+        name: robot name (e.g. ``panda``).
+        urdf: absolute path of the URDF the simulator loads and the kinematics uses.
+        joints: controlled joint names in order.
+        q_min, q_max, dq_max, ddq_max, dddq_max: limits per joint (rad, rad/s, rad/s^2, rad/s^3).
+        q_home: start configuration (rad).
+        period: control period (s).
+    """
+
+    name: str
+    urdf: str
+    joints: tuple[str, ...]
+    q_min: tuple[float, ...]
+    q_max: tuple[float, ...]
+    dq_max: tuple[float, ...]
+    ddq_max: tuple[float, ...]
+    dddq_max: tuple[float, ...]
+    q_home: tuple[float, ...]
+    period: float = 0.001
+
+
+@dataclass
+class JointState:
+    """One joint-space sample, filled in place by ``read`` (no allocation in the loop)."""
+
+    n: int = 7
+    #: timestamp (s) on the backend's clock (simulated time for SIM clocks).
+    t: float = 0.0
+    q: FloatArray = field(default_factory=lambda: np.zeros(7))
+    dq: FloatArray = field(default_factory=lambda: np.zeros(7))
+    #: measured joint torques (N·m), zeros when the backend has none.
+    tau: FloatArray = field(default_factory=lambda: np.zeros(7))
+    #: backend-specific robot mode text (e.g. libfranka's RobotMode), "" if none.
+    robot_mode: str = ""
+
+    @classmethod
+    def zeros(cls, n: int) -> JointState:
+        """A state of ``n`` joints, all zero."""
+        return cls(n=n, q=np.zeros(n), dq=np.zeros(n), tau=np.zeros(n))
+
+
+class ArmBackend(ABC):
+    """A joint-velocity-controlled arm.
+
+    Subclasses implement the ``_on_*`` hooks and ``read``/``write``; the public lifecycle methods
+    keep the state machine and make ``shutdown`` idempotent.
+    """
+
+    #: registry name of the backend.
+    name: str = "abstract"
+    #: who paces the loop when this backend runs.
+    clock: ClockKind = ClockKind.HOST
+
+    def __init__(self, robot: RobotSpec) -> None:
+        self.robot = robot
+        self.n_dof = len(robot.joints)
+        self.lifecycle = Lifecycle.UNCONFIGURED
+        self.last_error: str | None = None
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def configure(self) -> None:
+        """Open connections and allocate; after it, ``read`` works. Raises HardwareInitError."""
+        if self.lifecycle is not Lifecycle.UNCONFIGURED:
+            raise HardwareInitError(f"{self.name}: configure() in state {self.lifecycle.value}")
+        self._on_configure()
+        self.lifecycle = Lifecycle.INACTIVE
+
+    def activate(self) -> None:
+        """Start accepting motion commands. Raises HardwareInitError."""
+        if self.lifecycle is not Lifecycle.INACTIVE:
+            raise HardwareInitError(f"{self.name}: activate() in state {self.lifecycle.value}")
+        self._on_activate()
+        self.lifecycle = Lifecycle.ACTIVE
+
+    def deactivate(self) -> None:
+        """Stop accepting motion commands (the caller has brought the arm to rest)."""
+        if self.lifecycle is Lifecycle.ACTIVE:
+            self.lifecycle = Lifecycle.INACTIVE
+            self._on_deactivate()
+
+    def shutdown(self) -> None:
+        """Release everything; safe to call twice and from any state."""
+        if self.lifecycle is Lifecycle.FINALIZED:
+            return
+        self.deactivate()
+        self.lifecycle = Lifecycle.FINALIZED
+        self._on_shutdown()
+
+    def recover(self) -> str | None:
+        """Try to clear a fault (e.g. run the arm's error recovery).
+
+        Returns:
+            None on success, else the reason it could not recover.
+        """
+        return None
+
+    def diagnostics(self) -> dict[str, float | int | str | None]:
+        """Backend-specific figures for the diagnostics publication (called off the hot path)."""
+        return {}
+
+    # -- hooks -------------------------------------------------------------------------------
+    @abstractmethod
+    def _on_configure(self) -> None: ...
+
+    def _on_activate(self) -> None:
+        """Default: nothing to do."""
+
+    def _on_deactivate(self) -> None:
+        """Default: nothing to do."""
+
+    @abstractmethod
+    def _on_shutdown(self) -> None: ...
+
+    # -- the cycle ---------------------------------------------------------------------------
+    @abstractmethod
+    def read(self, state: JointState) -> HalStatus:
+        """Fill ``state`` with the latest joint state. Never raises."""
+
+    @abstractmethod
+    def write(self, dq: FloatArray) -> HalStatus:
+        """Command joint velocities ``dq`` (rad/s) for the next period. Never raises."""

@@ -1,0 +1,167 @@
+"""Forward kinematics and Jacobians with pinocchio, from the same URDF the simulator loads.
+
+Frames: everything is expressed in the robot's base frame (``panda_link0``). Jacobians are
+``LOCAL_WORLD_ALIGNED``: linear rows give the velocity (m/s) of the frame's origin (or of the given
+point) in base-frame axes, angular rows the angular velocity (rad/s) in base-frame axes.
+
+Call :meth:`Kinematics.update` once per cycle with the measured joints; every query after it
+reuses the computed placements and joint Jacobians (no second pass over the tree).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+_WORLD_ALIGNED = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+def resolve_urdf(urdf: str) -> str:
+    """Turn ``pybullet_data:REL`` into an absolute path; other paths are returned as they are."""
+    if urdf.startswith("pybullet_data:"):
+        import pybullet_data
+
+        return os.path.join(pybullet_data.getDataPath(), urdf.split(":", 1)[1])
+    return os.path.abspath(os.path.expanduser(urdf))
+
+
+def rpy_matrix(rpy: Sequence[float]) -> FloatArray:
+    """Rotation matrix of URDF roll-pitch-yaw angles (rad): R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    return np.asarray(pin.rpy.rpyToMatrix(float(rpy[0]), float(rpy[1]), float(rpy[2])))
+
+
+class Kinematics:
+    """Pinocchio model of the arm reduced to its controlled joints, plus a tool frame.
+
+    Args:
+        urdf: URDF path (``pybullet_data:`` prefix allowed).
+        joints: controlled joint names, in command order; every other joint is locked at 0.
+        tool_link: link the tool frame hangs from.
+        tool_xyz: tool origin in ``tool_link`` (m).
+        tool_rpy: tool orientation in ``tool_link`` (rad).
+    """
+
+    TOOL_FRAME = "skind_tool"
+
+    def __init__(
+        self,
+        urdf: str,
+        joints: Sequence[str],
+        tool_link: str = "panda_link8",
+        tool_xyz: Sequence[float] = (0.0, 0.0, 0.1034),
+        tool_rpy: Sequence[float] = (0.0, 0.0, -np.pi / 4),
+    ) -> None:
+        path = resolve_urdf(urdf)
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f"URDF not found: {path}")
+        full = pin.buildModelFromUrdf(path)
+        missing = [j for j in joints if not full.existJointName(j)]
+        if missing:
+            raise ValueError(f"{path}: joints {missing} not in the URDF")
+        lock = [
+            jid
+            for jid in range(1, full.njoints)
+            if full.names[jid] not in joints
+        ]
+        model = pin.buildReducedModel(full, lock, pin.neutral(full)) if lock else full
+        if [model.names[i] for i in range(1, model.njoints)] != list(joints):
+            raise ValueError(
+                f"{path}: joints {list(joints)} must be the URDF's chain order "
+                f"{[model.names[i] for i in range(1, model.njoints)]}"
+            )
+        if not model.existFrame(tool_link):
+            raise ValueError(f"{path}: tool link {tool_link!r} not in the URDF")
+        parent_frame = model.getFrameId(tool_link)
+        parent = model.frames[parent_frame]
+        placement = parent.placement * pin.SE3(rpy_matrix(tool_rpy), np.asarray(tool_xyz, float))
+        frame = pin.Frame(
+            self.TOOL_FRAME, parent.parentJoint, parent_frame, placement, pin.FrameType.OP_FRAME
+        )
+        model.addFrame(frame)
+        self.model = model
+        self.data = model.createData()
+        self.nq = model.nq
+        self.urdf_path = path
+        self.joint_names = tuple(joints)
+        self.tool_id = model.getFrameId(self.TOOL_FRAME)
+        self.q = np.zeros(self.nq)
+        self._J6 = np.zeros((6, self.nq))
+        self.update(self.q)
+
+    # -- per-cycle -------------------------------------------------------------------------
+    def update(self, q: FloatArray) -> None:
+        """Compute placements of every joint and frame and the joint Jacobians at ``q`` (rad)."""
+        self.q[:] = q
+        pin.computeJointJacobians(self.model, self.data, self.q)
+        pin.updateFramePlacements(self.model, self.data)
+
+    # -- queries (valid after update) ------------------------------------------------------
+    def frame_id(self, name: str) -> int:
+        """Index of a frame (link or joint name); ValueError if unknown."""
+        if not self.model.existFrame(name):
+            raise ValueError(f"frame {name!r} not in the model")
+        return int(self.model.getFrameId(name))
+
+    def link_joint(self, link: str) -> int:
+        """Index of the joint that moves ``link`` (0 = the fixed base)."""
+        return int(self.model.frames[self.frame_id(link)].parentJoint)
+
+    def frame_pose(self, frame_id: int) -> tuple[FloatArray, FloatArray]:
+        """Position (3,) m and rotation (3, 3) of a frame in the base frame."""
+        oMf = self.data.oMf[frame_id]
+        return oMf.translation, oMf.rotation
+
+    def frame_transform(self, frame_id: int) -> FloatArray:
+        """Homogeneous 4x4 transform base <- frame."""
+        return np.asarray(self.data.oMf[frame_id].homogeneous)
+
+    def tool_pose(self) -> tuple[FloatArray, FloatArray]:
+        """Tool (end-effector) position (3,) m and rotation (3, 3) in the base frame."""
+        return self.frame_pose(self.tool_id)
+
+    def frame_jacobian(self, frame_id: int, out: FloatArray | None = None) -> FloatArray:
+        """6 x nq Jacobian of a frame (linear rows first), base-frame axes."""
+        J = pin.getFrameJacobian(self.model, self.data, frame_id, _WORLD_ALIGNED)
+        if out is None:
+            return np.asarray(J)
+        out[:] = J
+        return out
+
+    def tool_jacobian(self) -> FloatArray:
+        """6 x nq Jacobian of the tool frame."""
+        return self.frame_jacobian(self.tool_id)
+
+    def point_jacobian(
+        self, frame_id: int, point: FloatArray, out: FloatArray | None = None
+    ) -> FloatArray:
+        """3 x nq Jacobian of a point rigidly attached to a frame's body, given in the base frame.
+
+        ``J_p = J_v(frame) - [p - o_frame]_x J_w(frame)``: the velocity of any point on the link,
+        not only of the frame origin.
+        """
+        J6 = pin.getFrameJacobian(self.model, self.data, frame_id, _WORLD_ALIGNED)
+        r = point - self.data.oMf[frame_id].translation
+        res = out if out is not None else np.empty((3, self.nq))
+        res[:] = J6[:3] - _skew_times(r, J6[3:])
+        return res
+
+    def manipulability(self, J: FloatArray | None = None) -> float:
+        """Yoshikawa manipulability ``sqrt(det(J J^T))`` (the seed's sqrt(J^T J) is a typo)."""
+        if J is None:
+            J = self.tool_jacobian()
+        return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
+
+
+def _skew_times(r: FloatArray, M: FloatArray) -> FloatArray:
+    """Return ``[r]_x M`` for a (3,) vector and a (3, n) matrix."""
+    out = np.empty_like(M)
+    out[0] = r[1] * M[2] - r[2] * M[1]
+    out[1] = r[2] * M[0] - r[0] * M[2]
+    out[2] = r[0] * M[1] - r[1] * M[0]
+    return out
