@@ -181,3 +181,10 @@ class ArmBackend(ABC):
     @abstractmethod
     def write(self, dq: FloatArray) -> HalStatus:
         """Command joint velocities ``dq`` (rad/s) for the next period. Never raises."""
+
+    def advance(self) -> None:
+        """Let the world move one period after ``write`` (a simulator steps its physics).
+
+        Called by the loop after the cycle's compute time is taken, so simulation cost is not
+        counted as control time. Real hardware moves by itself: the default does nothing.
+        """

@@ -259,6 +259,11 @@ def parse_config(data: dict[str, Any], path: Path | str | None = None) -> SkindC
         msg = err["msg"]
         if err["type"] == "extra_forbidden":
             msg = "unknown key"
+        elif err["type"] == "missing" and err["loc"] and isinstance(err["loc"][-1], int):
+            key = _format_loc(tuple(err["loc"][:-1]))
+            msg = f"too few values: item [{err['loc'][-1]}] is missing"
+        elif err["type"] == "too_long":
+            msg = f"too many values: {msg}"
         elif "input" in err and err["type"] != "missing":
             msg = f"{msg} (got {err['input']!r})"
         more = f" (and {len(exc.errors()) - 1} more problems)" if len(exc.errors()) > 1 else ""

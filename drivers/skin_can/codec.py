@@ -19,7 +19,7 @@ import operator
 import struct
 from collections.abc import Sequence
 from enum import IntEnum
-from typing import Final, TypeVar
+from typing import Any, Final, TypeVar
 
 import can
 
@@ -108,7 +108,7 @@ _IMU: Final = struct.Struct("<hhhB")
 _STATUS: Final = struct.Struct("<BBHHB")
 
 
-def _check_int(name: str, value: object, lo: int, hi: int) -> int:
+def _check_int(name: str, value: Any, lo: int, hi: int) -> int:
     """Return ``value`` as an int in ``lo..hi`` or raise ValueError naming ``name``."""
     try:
         if isinstance(value, bool):  # an int subclass, but never a sensible field value
@@ -122,7 +122,7 @@ def _check_int(name: str, value: object, lo: int, hi: int) -> int:
 
 
 def make_id(ftype: int, unit_id: int) -> int:
-    """Identifier of a frame: ``(type << 7) | unit_id``.
+    """Return the identifier of a frame: ``(type << 7) | unit_id``.
 
     Args:
         ftype: Frame type, 0..15 (reserved values allowed so tests can build them).
@@ -133,6 +133,7 @@ def make_id(ftype: int, unit_id: int) -> int:
 
     Raises:
         ValueError: If an argument is out of range.
+
     """
     ftype = _check_int("ftype", ftype, 0, 15)
     unit_id = _check_int("unit_id", unit_id, 0, MAX_UNIT_ID)
@@ -150,6 +151,7 @@ def split_id(arbitration_id: int) -> tuple[int, int]:
 
     Raises:
         ValueError: If ``arbitration_id`` is not an 11-bit identifier.
+
     """
     arbitration_id = _check_int("arbitration_id", arbitration_id, 0, 0x7FF)
     return arbitration_id >> 7, arbitration_id & 0x7F
@@ -167,6 +169,7 @@ def seal(arbitration_id: int, payload: bytes | bytearray) -> bytes:
 
     Raises:
         ValueError: If the identifier is out of range or ``payload`` is not 7 bytes long.
+
     """
     arbitration_id = _check_int("arbitration_id", arbitration_id, 0, 0x7FF)
     if len(payload) != 7:
@@ -204,7 +207,7 @@ def _quantise(name: str, values: Sequence[float], lsb: float) -> tuple[int, int,
 
 
 def encode_prox(unit_id: int, bank: int, counter: int, distances_mm: Sequence[int]) -> bytes:
-    """Data bytes of a PROX frame.
+    """Encode the data bytes of a PROX frame.
 
     Args:
         unit_id: Skin unit id, 0..127.
@@ -218,6 +221,7 @@ def encode_prox(unit_id: int, bank: int, counter: int, distances_mm: Sequence[in
 
     Raises:
         ValueError: If an argument is out of range.
+
     """
     aid = make_id(FrameType.PROX, unit_id)
     bank = _check_int("bank", bank, 0, MAX_BANKS - 1)
@@ -237,7 +241,7 @@ def _encode_imu(
 
 
 def encode_accel(unit_id: int, counter: int, xyz_mps2: Sequence[float]) -> bytes:
-    """Data bytes of an ACCEL frame.
+    """Encode the data bytes of an ACCEL frame.
 
     Args:
         unit_id: Skin unit id, 0..127.
@@ -250,12 +254,13 @@ def encode_accel(unit_id: int, counter: int, xyz_mps2: Sequence[float]) -> bytes
 
     Raises:
         ValueError: If an argument is out of range or NaN.
+
     """
     return _encode_imu(FrameType.ACCEL, "xyz_mps2", unit_id, counter, xyz_mps2, ACCEL_LSB)
 
 
 def encode_gyro(unit_id: int, counter: int, xyz_radps: Sequence[float]) -> bytes:
-    """Data bytes of a GYRO frame.
+    """Encode the data bytes of a GYRO frame.
 
     Args:
         unit_id: Skin unit id, 0..127.
@@ -268,6 +273,7 @@ def encode_gyro(unit_id: int, counter: int, xyz_radps: Sequence[float]) -> bytes
 
     Raises:
         ValueError: If an argument is out of range or NaN.
+
     """
     return _encode_imu(FrameType.GYRO, "xyz_radps", unit_id, counter, xyz_radps, GYRO_LSB)
 
@@ -280,7 +286,7 @@ def encode_status(
     firmware_version: int,
     fault_flags: int,
 ) -> bytes:
-    """Data bytes of a STATUS frame.
+    """Encode the data bytes of a STATUS frame.
 
     Args:
         unit_id: Skin unit id, 0..127.
@@ -295,6 +301,7 @@ def encode_status(
 
     Raises:
         ValueError: If an argument is out of range.
+
     """
     aid = make_id(FrameType.STATUS, unit_id)
     counter = _check_int("counter", counter, 0, 15)
@@ -307,7 +314,9 @@ def encode_status(
     return seal(aid, _STATUS.pack(state, sensor_count, firmware_version, fault_flags, counter))
 
 
-def make_message(arbitration_id: int, data: bytes | bytearray, timestamp: float = 0.0) -> can.Message:
+def make_message(
+    arbitration_id: int, data: bytes | bytearray, timestamp: float = 0.0
+) -> can.Message:
     """Wrap data bytes into a Classic CAN 2.0A ``can.Message`` (11-bit id, DLC = len(data)).
 
     Args:
@@ -320,6 +329,7 @@ def make_message(arbitration_id: int, data: bytes | bytearray, timestamp: float 
 
     Raises:
         ValueError: If the identifier is out of range or ``data`` is longer than 8 bytes.
+
     """
     arbitration_id = _check_int("arbitration_id", arbitration_id, 0, 0x7FF)
     if len(data) > 8:
@@ -336,7 +346,7 @@ def make_message(arbitration_id: int, data: bytes | bytearray, timestamp: float 
 def prox_message(
     unit_id: int, bank: int, counter: int, distances_mm: Sequence[int], timestamp: float = 0.0
 ) -> can.Message:
-    """``can.Message`` of a PROX frame; arguments as :func:`encode_prox`, ``timestamp`` in s."""
+    """Build a PROX ``can.Message``; arguments as :func:`encode_prox`, timestamp in s."""
     data = encode_prox(unit_id, bank, counter, distances_mm)
     return make_message(make_id(FrameType.PROX, unit_id), data, timestamp)
 
@@ -344,7 +354,7 @@ def prox_message(
 def accel_message(
     unit_id: int, counter: int, xyz_mps2: Sequence[float], timestamp: float = 0.0
 ) -> can.Message:
-    """``can.Message`` of an ACCEL frame; arguments as :func:`encode_accel`, ``timestamp`` in s."""
+    """Build an ACCEL ``can.Message``; arguments as :func:`encode_accel`, timestamp in s."""
     data = encode_accel(unit_id, counter, xyz_mps2)
     return make_message(make_id(FrameType.ACCEL, unit_id), data, timestamp)
 
@@ -352,7 +362,7 @@ def accel_message(
 def gyro_message(
     unit_id: int, counter: int, xyz_radps: Sequence[float], timestamp: float = 0.0
 ) -> can.Message:
-    """``can.Message`` of a GYRO frame; arguments as :func:`encode_gyro`, ``timestamp`` in s."""
+    """Build a GYRO ``can.Message``; arguments as :func:`encode_gyro`, timestamp in s."""
     data = encode_gyro(unit_id, counter, xyz_radps)
     return make_message(make_id(FrameType.GYRO, unit_id), data, timestamp)
 
@@ -366,6 +376,6 @@ def status_message(
     fault_flags: int,
     timestamp: float = 0.0,
 ) -> can.Message:
-    """``can.Message`` of a STATUS frame; arguments as :func:`encode_status`, time in s."""
+    """Build a STATUS ``can.Message``; arguments as :func:`encode_status`, time in s."""
     data = encode_status(unit_id, counter, state, sensor_count, firmware_version, fault_flags)
     return make_message(make_id(FrameType.STATUS, unit_id), data, timestamp)

@@ -52,6 +52,7 @@ def crc8_update(register: int, data: Iterable[int]) -> int:
 
     Returns:
         The new register value, 0..255.
+
     """
     table = CRC8_TABLE
     reg = register & 0xFF
@@ -68,6 +69,7 @@ def crc8(data: Iterable[int]) -> int:
 
     Returns:
         The CRC, 0..255.
+
     """
     return crc8_update(CRC8_INIT, data) ^ CRC8_XOROUT
 
@@ -83,6 +85,7 @@ def id_prefix_register(arbitration_id: int) -> int:
 
     Returns:
         The raw register (before payload bytes and final XOR), 0..255.
+
     """
     return crc8_update(CRC8_INIT, (arbitration_id & 0xFF, (arbitration_id >> 8) & 0xFF))
 
@@ -96,5 +99,6 @@ def frame_crc(arbitration_id: int, payload7: Iterable[int]) -> int:
 
     Returns:
         The value that belongs in payload byte 7, 0..255.
+
     """
     return crc8_update(id_prefix_register(arbitration_id), payload7) ^ CRC8_XOROUT

@@ -1,0 +1,525 @@
+"""Receiver for the skin CAN protocol, version 1: checks, counts and stores frames.
+
+One :class:`SkinDecoder` decodes one bus. It writes proximity readings into per-sensor arrays
+that several decoders (one per bus) may share, each owning a disjoint index range, and keeps
+IMU and STATUS data in per-unit arrays. :meth:`SkinDecoder.feed` never raises and allocates
+nothing on the hot path beyond Python's small ints and floats.
+
+Checks, in order (the first failing check names the drop reason; see the spec's "What the
+receiver must do with bad input"):
+
+1. ``msg.is_error_frame`` -> ``error_frame``; ``msg.is_remote_frame`` -> ``remote``.
+2. Data length: ``len(msg.data) != 8`` or ``msg.dlc != 8`` (or no usable data) -> ``dlc``.
+3. Identifier space: a 29-bit extended identifier, an identifier outside 0..0x7FF or a CAN FD
+   frame -> ``type``. The protocol is Classic CAN 2.0A; such a frame is not any of the
+   protocol's frame types, and its CRC cannot even be evaluated (the CRC covers the two bytes
+   of an 11-bit id), so it is classified before the CRC as an unknown frame.
+4. CRC-8/SAE-J1850 over id low, id high and bytes 0..6 versus byte 7 -> ``crc``.
+5. Reserved type (not PROX, ACCEL, GYRO or STATUS) -> ``type``.
+6. Unit id not configured on this bus -> ``unit``.
+7. Bank: PROX with ``3*bank >= n_sensors`` -> ``bank``; ACCEL/GYRO/STATUS with a non-zero
+   bank nibble (the spec says it is 0 for those types) -> ``bank``, since that nibble is the
+   bank field and its value is beyond what the frame type allows.
+8. Counter, per (identifier, bank) stream: same as the last accepted value -> ``repeat``;
+   otherwise accepted, and a difference other than 1 (mod 16) adds ``difference - 1`` to
+   ``lost``. The first frame of a stream, or the first after the stream went stale, is accepted
+   as it is. A stream is stale when its last accepted frame is more than ``stale_after`` seconds
+   old; for STATUS streams (nominally 10 Hz, i.e. slower than the 60 ms default) the window is
+   ``max(stale_after, 3 * 0.1 s)`` so that their counters are checked at all.
+
+Any frame object the decoder cannot interpret at all (missing attributes, data that is not
+bytes-like, a time that is not a number) is counted under ``dlc``, the malformed-frame bucket,
+so that ``accepted + drops == frames`` holds for every input. A dropped frame changes no
+reading and no stream state.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+from enum import StrEnum
+from typing import Any, Final
+
+import can
+import numpy as np
+import numpy.typing as npt
+
+from drivers.skin_can.codec import (
+    ACCEL_LSB,
+    DIST_FAULT,
+    GYRO_LSB,
+    MAX_BANKS,
+    MAX_SENSORS_PER_UNIT,
+    MAX_UNIT_ID,
+    NOMINAL_PERIOD_S,
+    FrameType,
+)
+from drivers.skin_can.crc import CRC8_TABLE, id_prefix_register
+
+__all__ = ["STATE_NEVER", "Counters", "DropReason", "SkinDecoder", "UnitSpec"]
+
+STATE_NEVER: Final = -1
+"""``status_state`` value of a unit whose STATUS frame was never accepted."""
+
+_STATUS_WINDOW_MIN: Final = 3.0 * NOMINAL_PERIOD_S[FrameType.STATUS]
+_N_IDS: Final = 0x800
+_ID_PREFIX: Final[list[int]] = [id_prefix_register(i) for i in range(_N_IDS)]
+_IMU: Final = struct.Struct("<hhh")
+_STATUS: Final = struct.Struct("<BBHH")
+
+
+@dataclass(frozen=True)
+class UnitSpec:
+    """One skin unit on a bus.
+
+    Attributes:
+        unit_id: Unit id, 0..127, unique on its bus.
+        n_sensors: Number of proximity sensors, 1..48.
+        first_index: Index of this unit's sensor 0 in the global (all-bus) sensor arrays.
+
+    """
+
+    unit_id: int
+    n_sensors: int
+    first_index: int
+
+    def __post_init__(self) -> None:
+        for name, lo, hi in (
+            ("unit_id", 0, MAX_UNIT_ID),
+            ("n_sensors", 1, MAX_SENSORS_PER_UNIT),
+            ("first_index", 0, None),
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer):
+                raise ValueError(f"UnitSpec.{name} must be an integer, got {value!r}")
+            if value < lo or (hi is not None and value > hi):
+                rng = f"{lo}..{hi}" if hi is not None else f">= {lo}"
+                raise ValueError(f"UnitSpec.{name} must be {rng}, got {value}")
+            object.__setattr__(self, name, int(value))
+
+    @property
+    def n_banks(self) -> int:
+        """Number of PROX banks the unit sends: ``ceil(n_sensors / 3)``."""
+        return (self.n_sensors + 2) // 3
+
+
+class DropReason(StrEnum):
+    """Why a frame was dropped; values are the spec's counter names."""
+
+    DLC = "dlc"
+    CRC = "crc"
+    TYPE = "type"
+    UNIT = "unit"
+    BANK = "bank"
+    REPEAT = "repeat"
+    ERROR_FRAME = "error_frame"
+    REMOTE = "remote"
+
+
+@dataclass(slots=True)
+class Counters:
+    """The spec's receive counters (all counts of frames, except ``lost``).
+
+    Attributes:
+        frames: Every frame fed to the decoder.
+        accepted: Frames accepted.
+        lost: Frames missing according to counter gaps (not frames seen).
+        dlc: Dropped: DLC or data length other than 8 (or a malformed frame object).
+        crc: Dropped: CRC mismatch.
+        type: Dropped: reserved type, extended/out-of-range identifier or CAN FD frame.
+        unit: Dropped: unit id not configured on this bus.
+        bank: Dropped: bank beyond the unit's sensors, or non-zero bank in a non-PROX frame.
+        repeat: Dropped: same counter as the last accepted frame of its stream.
+        error_frame: Dropped: CAN error frame.
+        remote: Dropped: remote frame.
+
+    """
+
+    frames: int = 0
+    accepted: int = 0
+    lost: int = 0
+    dlc: int = 0
+    crc: int = 0
+    type: int = 0
+    unit: int = 0
+    bank: int = 0
+    repeat: int = 0
+    error_frame: int = 0
+    remote: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        """Counters as ``{name: value}`` in the spec's order."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def add(self, other: Counters) -> None:
+        """Add ``other`` into this object, field by field (to sum several buses)."""
+        for f in fields(self):
+            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
+
+    def copy(self) -> Counters:
+        """Return an independent copy (a snapshot)."""
+        return Counters(**self.as_dict())
+
+    @property
+    def dropped(self) -> int:
+        """Sum of all drop counters; ``accepted + dropped == frames`` always holds."""
+        return (
+            self.dlc
+            + self.crc
+            + self.type
+            + self.unit
+            + self.bank
+            + self.repeat
+            + self.error_frame
+            + self.remote
+        )
+
+
+def _coerce_data(data: Any) -> bytes | None:
+    """Bytes of a non-bytes ``msg.data`` (memoryview, list of ints, ...), or None if unusable."""
+    if data is None or isinstance(data, str):
+        return None
+    try:
+        return bytes(data)
+    except (TypeError, ValueError, OverflowError):
+        return None
+
+
+def _coerce_id(msg: can.Message) -> int:
+    """Return the 11-bit id of an unusual message, or -1 if it is not a Classic 2.0A id."""
+    if msg.is_extended_id or msg.is_fd:
+        return -1
+    aid: Any = msg.arbitration_id
+    if isinstance(aid, bool):
+        return -1
+    try:
+        value = operator.index(aid)
+    except TypeError:
+        return -1
+    return value if 0 <= value < _N_IDS else -1
+
+
+def _check_array(
+    name: str, arr: np.ndarray | None, dtype: type[np.generic], n: int
+) -> np.ndarray | None:
+    if arr is None:
+        return None
+    if not isinstance(arr, np.ndarray):
+        raise ValueError(f"{name} must be a numpy array, got {type(arr).__name__}")
+    if arr.dtype != dtype or arr.shape != (n,):
+        raise ValueError(
+            f"{name} must have dtype {np.dtype(dtype).name} and shape ({n},), "
+            f"got dtype {arr.dtype.name} and shape {arr.shape}"
+        )
+    if not arr.flags.writeable:
+        raise ValueError(f"{name} must be writeable")
+    return arr
+
+
+class SkinDecoder:
+    """Decodes one bus's frames into shared per-sensor arrays.
+
+    Attributes:
+        units: The configured units, in the order of the per-unit array rows.
+        n_total_sensors: Length of the per-sensor arrays (all buses).
+        stale_after: Stream staleness window for the counter check, s (see module docs); the
+            same value the consumer uses for reading validity.
+        counters: The spec's counters for this bus.
+        raw_mm: ``uint16 (n_total_sensors,)``: last accepted raw distance code per sensor: mm,
+            ``DIST_FREE`` (0xFFFF) or ``DIST_FAULT`` (0xFFFE). Initialised to ``DIST_FAULT`` in
+            this decoder's index ranges.
+        t_rx: ``float64 (n_total_sensors,)``: receive time of the frame that carried each
+            reading, s; ``-inf`` when never received. Initialised in this decoder's ranges.
+        unit_index: ``unit_id -> row`` in the per-unit arrays.
+        imu_accel: ``float64 (n_units, 3)``: acceleration in the unit frame, m/s^2 (NaN never).
+        imu_gyro: ``float64 (n_units, 3)``: angular rate in the unit frame, rad/s (NaN never).
+        imu_accel_t: ``float64 (n_units,)``: receive time of the last ACCEL frame, s, or -inf.
+        imu_gyro_t: ``float64 (n_units,)``: receive time of the last GYRO frame, s, or -inf.
+        imu_t: ``float64 (n_units,)``: receive time of the last ACCEL or GYRO frame, s, or -inf.
+        status_state: ``int16 (n_units,)``: STATUS byte 0 (0 ok, 1 starting, 2 fault, other
+            values stored as received), ``STATE_NEVER`` (-1) before the first STATUS frame.
+        status_sensor_count: ``uint8 (n_units,)``: sensor count the unit reports.
+        status_fw: ``uint16 (n_units,)``: firmware version.
+        status_faults: ``uint16 (n_units,)``: fault flags.
+        status_t: ``float64 (n_units,)``: receive time of the last STATUS frame, s, or -inf.
+
+    """
+
+    def __init__(
+        self,
+        units: Sequence[UnitSpec],
+        n_total_sensors: int,
+        stale_after: float = 0.060,
+        raw_mm: np.ndarray | None = None,
+        t_rx: np.ndarray | None = None,
+    ) -> None:
+        """Create a decoder.
+
+        Args:
+            units: The units on this bus (unique unit ids, disjoint sensor index ranges).
+            n_total_sensors: Length of the global per-sensor arrays.
+            stale_after: Staleness window, s (> 0); default 3 PROX periods.
+            raw_mm: Shared ``uint16 (n_total_sensors,)`` array, or None to allocate one.
+            t_rx: Shared ``float64 (n_total_sensors,)`` array, or None to allocate one.
+
+        Raises:
+            ValueError: If the configuration or an array is invalid, naming what is wrong.
+
+        """
+        if isinstance(n_total_sensors, bool) or not isinstance(n_total_sensors, int | np.integer):
+            raise ValueError(f"n_total_sensors must be an integer, got {n_total_sensors!r}")
+        n_total = int(n_total_sensors)
+        if n_total < 0:
+            raise ValueError(f"n_total_sensors must be >= 0, got {n_total}")
+        try:
+            stale = float(stale_after)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"stale_after must be a number of seconds, got {stale_after!r}"
+            ) from None
+        if not (math.isfinite(stale) and stale > 0.0):
+            raise ValueError(f"stale_after must be finite and > 0 s, got {stale_after!r}")
+
+        specs = tuple(units)
+        by_id: dict[int, int] = {}
+        taken: list[tuple[int, int, int]] = []
+        for row, u in enumerate(specs):
+            if not isinstance(u, UnitSpec):
+                raise ValueError(f"units[{row}] must be a UnitSpec, got {u!r}")
+            if u.unit_id in by_id:
+                raise ValueError(f"unit_id {u.unit_id} is configured twice on this bus")
+            end = u.first_index + u.n_sensors
+            if end > n_total:
+                raise ValueError(
+                    f"unit {u.unit_id}: sensors {u.first_index}..{end - 1} exceed "
+                    f"n_total_sensors={n_total}"
+                )
+            for other_id, lo, hi in taken:
+                if u.first_index < hi and lo < end:
+                    raise ValueError(
+                        f"unit {u.unit_id}: sensor range {u.first_index}..{end - 1} overlaps "
+                        f"unit {other_id}'s range {lo}..{hi - 1}"
+                    )
+            taken.append((u.unit_id, u.first_index, end))
+            by_id[u.unit_id] = row
+
+        raw = _check_array("raw_mm", raw_mm, np.uint16, n_total)
+        trx = _check_array("t_rx", t_rx, np.float64, n_total)
+        self.raw_mm: npt.NDArray[np.uint16] = (
+            raw if raw is not None else np.full(n_total, DIST_FAULT, dtype=np.uint16)
+        )
+        self.t_rx: npt.NDArray[np.float64] = (
+            trx if trx is not None else np.full(n_total, -np.inf, dtype=np.float64)
+        )
+        for u in specs:
+            self.raw_mm[u.first_index : u.first_index + u.n_sensors] = DIST_FAULT
+            self.t_rx[u.first_index : u.first_index + u.n_sensors] = -np.inf
+
+        self.units: tuple[UnitSpec, ...] = specs
+        self.n_total_sensors: int = n_total
+        self.stale_after: float = stale
+        self.counters: Counters = Counters()
+        self.unit_index: dict[int, int] = by_id
+
+        n_units = len(specs)
+        self.imu_accel: npt.NDArray[np.float64] = np.full((n_units, 3), np.nan)
+        self.imu_gyro: npt.NDArray[np.float64] = np.full((n_units, 3), np.nan)
+        self.imu_accel_t: npt.NDArray[np.float64] = np.full(n_units, -np.inf)
+        self.imu_gyro_t: npt.NDArray[np.float64] = np.full(n_units, -np.inf)
+        self.imu_t: npt.NDArray[np.float64] = np.full(n_units, -np.inf)
+        self.status_state: npt.NDArray[np.int16] = np.full(n_units, STATE_NEVER, np.int16)
+        self.status_sensor_count: npt.NDArray[np.uint8] = np.zeros(n_units, np.uint8)
+        self.status_fw: npt.NDArray[np.uint16] = np.zeros(n_units, np.uint16)
+        self.status_faults: npt.NDArray[np.uint16] = np.zeros(n_units, np.uint16)
+        self.status_t: npt.NDArray[np.float64] = np.full(n_units, -np.inf)
+
+        # Hot-path lookup tables (plain lists: fastest indexing from Python).
+        self._status_window = max(stale, _STATUS_WINDOW_MIN)
+        self._row: list[int] = [-1] * (MAX_UNIT_ID + 1)
+        # PROX, keyed by unit_id << 4 | bank: first global index, and valid slots (0 = bad bank).
+        self._prox_base: list[int] = [0] * ((MAX_UNIT_ID + 1) * MAX_BANKS)
+        self._prox_n: list[int] = [0] * ((MAX_UNIT_ID + 1) * MAX_BANKS)
+        self._bank_seen: list[bool] = [False] * ((MAX_UNIT_ID + 1) * MAX_BANKS)
+        self._prox_keys: list[int] = []
+        for row, u in enumerate(specs):
+            self._row[u.unit_id] = row
+            for bank in range(u.n_banks):
+                key = (u.unit_id << 4) | bank
+                self._prox_base[key] = u.first_index + 3 * bank
+                self._prox_n[key] = min(3, u.n_sensors - 3 * bank)
+                self._prox_keys.append(key)
+        # Counter streams, keyed by arbitration_id << 4 | bank: last accepted counter (-1 =
+        # none yet) and its receive time.
+        self._last_ctr: list[int] = [-1] * (_N_IDS * MAX_BANKS)
+        self._last_t: list[float] = [-math.inf] * (_N_IDS * MAX_BANKS)
+        self._unit_seen: list[bool] = [False] * n_units
+
+    def feed(self, msg: can.Message, t: float) -> bool:
+        """Check one frame and, if accepted, store its contents.
+
+        Never raises, for any input. Every call increments ``counters.frames`` and exactly one
+        of ``counters.accepted`` or a drop counter.
+
+        Args:
+            msg: The received frame.
+            t: Receive time, s (the loop clock, or the message timestamp for replay).
+
+        Returns:
+            True if the frame was accepted.
+
+        """
+        c = self.counters
+        c.frames += 1
+        try:
+            if t.__class__ is not float:
+                t = float(t)
+            if msg.is_error_frame:
+                c.error_frame += 1
+                return False
+            if msg.is_remote_frame:
+                c.remote += 1
+                return False
+            data: Any = msg.data
+            if data.__class__ is not bytearray and data.__class__ is not bytes:
+                data = _coerce_data(data)
+                if data is None:
+                    c.dlc += 1
+                    return False
+            if len(data) != 8 or msg.dlc != 8:
+                c.dlc += 1
+                return False
+            aid = msg.arbitration_id
+            if (
+                aid.__class__ is not int
+                or aid >= _N_IDS
+                or aid < 0
+                or msg.is_extended_id
+                or msg.is_fd
+            ):
+                aid = _coerce_id(msg)
+                if aid < 0:
+                    c.type += 1
+                    return False
+
+            tab = CRC8_TABLE
+            r = tab[_ID_PREFIX[aid] ^ data[0]]
+            r = tab[r ^ data[1]]
+            r = tab[r ^ data[2]]
+            r = tab[r ^ data[3]]
+            r = tab[r ^ data[4]]
+            r = tab[r ^ data[5]]
+            b6 = data[6]
+            r = tab[r ^ b6]
+            if r ^ 0xFF != data[7]:
+                c.crc += 1
+                return False
+
+            ftype = aid >> 7
+            unit = aid & 0x7F
+            if ftype == 1:  # PROX
+                row = self._row[unit]
+                if row < 0:
+                    c.unit += 1
+                    return False
+                ukey = (unit << 4) | (b6 >> 4)
+                n = self._prox_n[ukey]
+                if n == 0:
+                    c.bank += 1
+                    return False
+                key = (aid << 4) | (b6 >> 4)
+                ctr = b6 & 0xF
+                last = self._last_ctr[key]
+                if last >= 0 and t - self._last_t[key] <= self.stale_after:
+                    diff = (ctr - last) & 0xF
+                    if diff == 0:
+                        c.repeat += 1
+                        return False
+                    if diff != 1:
+                        c.lost += diff - 1
+                self._last_ctr[key] = ctr
+                self._last_t[key] = t
+                base = self._prox_base[ukey]
+                raw = self.raw_mm
+                trx = self.t_rx
+                raw[base] = data[0] | (data[1] << 8)
+                trx[base] = t
+                if n > 1:
+                    raw[base + 1] = data[2] | (data[3] << 8)
+                    trx[base + 1] = t
+                    if n > 2:
+                        raw[base + 2] = data[4] | (data[5] << 8)
+                        trx[base + 2] = t
+                self._bank_seen[ukey] = True
+                self._unit_seen[row] = True
+                c.accepted += 1
+                return True
+
+            if ftype != 4 and ftype != 5 and ftype != 6:
+                c.type += 1
+                return False
+            row = self._row[unit]
+            if row < 0:
+                c.unit += 1
+                return False
+            if b6 & 0xF0:
+                c.bank += 1
+                return False
+            key = aid << 4
+            ctr = b6 & 0xF
+            last = self._last_ctr[key]
+            window = self._status_window if ftype == 6 else self.stale_after
+            if last >= 0 and t - self._last_t[key] <= window:
+                diff = (ctr - last) & 0xF
+                if diff == 0:
+                    c.repeat += 1
+                    return False
+                if diff != 1:
+                    c.lost += diff - 1
+            self._last_ctr[key] = ctr
+            self._last_t[key] = t
+            if ftype == 6:
+                state, count, fw, faults = _STATUS.unpack_from(data)
+                self.status_state[row] = state
+                self.status_sensor_count[row] = count
+                self.status_fw[row] = fw
+                self.status_faults[row] = faults
+                self.status_t[row] = t
+            else:
+                x, y, z = _IMU.unpack_from(data)
+                if ftype == 4:
+                    vec = self.imu_accel[row]
+                    vec[0] = x * ACCEL_LSB
+                    vec[1] = y * ACCEL_LSB
+                    vec[2] = z * ACCEL_LSB
+                    self.imu_accel_t[row] = t
+                else:
+                    vec = self.imu_gyro[row]
+                    vec[0] = x * GYRO_LSB
+                    vec[1] = y * GYRO_LSB
+                    vec[2] = z * GYRO_LSB
+                    self.imu_gyro_t[row] = t
+                self.imu_t[row] = t
+            self._unit_seen[row] = True
+            c.accepted += 1
+            return True
+        except Exception:
+            # Only reachable before any state change: a frame object that cannot be read.
+            c.dlc += 1
+            return False
+
+    def units_seen(self) -> int:
+        """Count the configured units that had at least one frame accepted."""
+        return sum(self._unit_seen)
+
+    def sensors_seen(self) -> int:
+        """Count the configured sensors that ever got a reading (padding slots excluded).
+
+        A sensor counts once any PROX frame carrying its slot was accepted, whatever the
+        value (mm, free or fault).
+        """
+        seen = self._bank_seen
+        n = self._prox_n
+        return sum(n[k] for k in self._prox_keys if seen[k])

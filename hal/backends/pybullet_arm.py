@@ -1,0 +1,111 @@
+"""The ``pybullet`` backend: a velocity-controlled arm in a pybullet world, one step per cycle.
+
+With ``pacing="lockstep"`` the loop runs as fast as possible in simulated time (ClockKind.SIM);
+with ``"realtime"`` the loop paces itself by the host clock (ClockKind.HOST). Either way each
+cycle advances the physics by exactly one control period.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pybullet as pb
+
+from hal.errors import HardwareInitError
+from hal.interface import ArmBackend, ClockKind, FloatArray, HalStatus, JointState, RobotSpec
+from hal.sim_world import SimWorld
+
+
+class PybulletArm(ArmBackend):
+    """A simulated arm.
+
+    Args:
+        robot: the arm (URDF path must be absolute).
+        pacing: ``realtime`` or ``lockstep``.
+        gui: open pybullet's GUI.
+        max_force: motor torque limits (N·m) of the velocity servos.
+    """
+
+    name = "pybullet"
+
+    def __init__(
+        self,
+        robot: RobotSpec,
+        pacing: str = "lockstep",
+        gui: bool = False,
+        max_force: Sequence[float] = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0),
+    ) -> None:
+        super().__init__(robot)
+        if pacing not in ("realtime", "lockstep"):
+            raise HardwareInitError(
+                f"pybullet: pacing must be 'realtime' or 'lockstep', got {pacing!r}"
+            )
+        self.clock = ClockKind.SIM if pacing == "lockstep" else ClockKind.HOST
+        self.pacing = pacing
+        self.gui = gui
+        self.max_force = [float(f) for f in max_force]
+        self.world: SimWorld | None = None
+        self._cmd = np.zeros(self.n_dof)
+        self._steps = 0
+
+    def _on_configure(self) -> None:
+        self.world = SimWorld(
+            self.robot.urdf,
+            self.robot.joints,
+            self.robot.q_home,
+            time_step=self.robot.period,
+            gui=self.gui,
+        )
+
+    def _on_deactivate(self) -> None:
+        if self.world is not None:
+            self._cmd[:] = 0.0
+            self.world.command_velocity(self._cmd, self.max_force)
+
+    def _on_shutdown(self) -> None:
+        if self.world is not None:
+            self.world.close()
+
+    def read(self, state: JointState) -> HalStatus:
+        """Joint state from the simulator at the current simulated time."""
+        world = self.world
+        if world is None:
+            self.last_error = "pybullet: read() before configure()"
+            return HalStatus.ERROR
+        try:
+            world.joint_states(state.q, state.dq, state.tau)
+        except pb.error as exc:
+            self.last_error = f"pybullet: {exc}"
+            return HalStatus.ERROR
+        state.t = world.t
+        state.robot_mode = "sim"
+        return HalStatus.OK
+
+    def write(self, dq: FloatArray) -> HalStatus:
+        """Set the velocity servos' targets (rad/s); the physics steps in advance()."""
+        world = self.world
+        if world is None:
+            self.last_error = "pybullet: write() before configure()"
+            return HalStatus.ERROR
+        self._cmd[:] = dq
+        try:
+            world.command_velocity(self._cmd, self.max_force)
+        except pb.error as exc:
+            self.last_error = f"pybullet: {exc}"
+            return HalStatus.ERROR
+        return HalStatus.OK
+
+    def advance(self) -> None:
+        """Step the physics by one period."""
+        if self.world is not None:
+            self.world.step()
+            self._steps += 1
+
+    def diagnostics(self) -> dict[str, float | int | str | None]:
+        """Simulated time and step count."""
+        return {
+            "sim_time": None if self.world is None else self.world.t,
+            "steps": self._steps,
+            "pacing": self.pacing,
+        }

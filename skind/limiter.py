@@ -1,0 +1,173 @@
+"""Jerk-limited joint-velocity filter with ruckig (velocity interface, one step per cycle).
+
+Every command passes through :class:`Limiter`: the target velocity (rad/s) is clipped to the
+velocity limit, and ruckig moves the commanded velocity towards it with bounded acceleration
+(rad/s^2) and jerk (rad/s^3). A controlled stop is the same filter with a zero target: the arm
+brakes within its limits. Every ruckig outcome is mapped, including errors and unknown codes;
+on an error the limiter brakes with a second, independent ruckig instance (and, should that fail
+too, with a hand-made acceleration ramp).
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Sequence
+
+import numpy as np
+import ruckig
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+class LimiterOutcome(enum.IntEnum):
+    """What one :meth:`Limiter.step` did."""
+
+    #: still moving towards the target velocity.
+    WORKING = 0
+    #: the commanded velocity equals the target (with zero acceleration).
+    FINISHED = 1
+    #: ruckig failed (error code or exception); the fallback brake produced the command.
+    ERROR = 2
+
+
+_RESULT_OUTCOME = {
+    ruckig.Result.Working: LimiterOutcome.WORKING,
+    ruckig.Result.Finished: LimiterOutcome.FINISHED,
+}
+
+
+class Limiter:
+    """Ruckig in the velocity interface, built once with fixed size.
+
+    Args:
+        dq_max: velocity limits (rad/s).
+        ddq_max: acceleration limits (rad/s^2).
+        dddq_max: jerk limits (rad/s^3).
+        period: control period (s).
+        margin: fraction of each limit used (0 < margin <= 1), headroom for sampling.
+    """
+
+    def __init__(
+        self,
+        dq_max: Sequence[float],
+        ddq_max: Sequence[float],
+        dddq_max: Sequence[float],
+        period: float,
+        margin: float = 0.95,
+    ) -> None:
+        if not 0.0 < margin <= 1.0:
+            raise ValueError(f"limiter margin must be in (0, 1], got {margin}")
+        self.n = len(dq_max)
+        self.period = period
+        self.v_max = np.asarray(dq_max, dtype=float) * margin
+        self.a_max = np.asarray(ddq_max, dtype=float) * margin
+        self.j_max = np.asarray(dddq_max, dtype=float) * margin
+        self._otg = ruckig.Ruckig(self.n, period)
+        self._inp = ruckig.InputParameter(self.n)
+        self._out = ruckig.OutputParameter(self.n)
+        inp = self._inp
+        inp.control_interface = ruckig.ControlInterface.Velocity
+        inp.synchronization = ruckig.Synchronization.No
+        inp.max_velocity = self.v_max.tolist()
+        inp.max_acceleration = self.a_max.tolist()
+        inp.max_jerk = self.j_max.tolist()
+        inp.target_acceleration = [0.0] * self.n
+        # a second, independent instance used only to brake when the first one fails
+        self._brake_otg = ruckig.Ruckig(self.n, period)
+        self._brake_inp = ruckig.InputParameter(self.n)
+        self._brake_out = ruckig.OutputParameter(self.n)
+        b = self._brake_inp
+        b.control_interface = ruckig.ControlInterface.Velocity
+        b.synchronization = ruckig.Synchronization.No
+        b.max_velocity = self.v_max.tolist()
+        b.max_acceleration = self.a_max.tolist()
+        b.max_jerk = self.j_max.tolist()
+        b.target_velocity = [0.0] * self.n
+        b.target_acceleration = [0.0] * self.n
+        #: commanded velocity (rad/s), acceleration (rad/s^2), jerk (rad/s^3) of the last step
+        self.velocity = np.zeros(self.n)
+        self.acceleration = np.zeros(self.n)
+        self.jerk = np.zeros(self.n)
+        self._target = np.zeros(self.n)
+        self._prev_acc = np.zeros(self.n)
+        self.errors = 0
+        self.last_error: str | None = None
+        self.reset(np.zeros(self.n))
+
+    def reset(
+        self, velocity: FloatArray, acceleration: FloatArray | None = None
+    ) -> None:
+        """Start from a measured state (rad/s, rad/s^2), e.g. at activation or after a fault."""
+        self.velocity[:] = velocity
+        self.acceleration[:] = 0.0 if acceleration is None else acceleration
+        self.jerk[:] = 0.0
+        self._inp.current_position = [0.0] * self.n
+        self._inp.current_velocity = self.velocity.tolist()
+        self._inp.current_acceleration = self.acceleration.tolist()
+
+    def step(self, target: FloatArray) -> LimiterOutcome:
+        """Advance one period towards ``target`` (rad/s); the command is in ``self.velocity``."""
+        np.clip(target, -self.v_max, self.v_max, out=self._target)
+        np.nan_to_num(self._target, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+        inp, out = self._inp, self._out
+        inp.target_velocity = self._target.tolist()
+        try:
+            result = self._otg.update(inp, out)
+        except (RuntimeError, ruckig.RuckigError) as exc:
+            return self._fail(f"ruckig raised: {exc}")
+        outcome = _RESULT_OUTCOME.get(result)
+        if outcome is None:
+            return self._fail(f"ruckig returned {result!r}")
+        self._prev_acc[:] = self.acceleration
+        self.velocity[:] = out.new_velocity
+        self.acceleration[:] = out.new_acceleration
+        self.jerk[:] = out.new_jerk
+        out.pass_to_input(inp)
+        return outcome
+
+    def stop(self) -> LimiterOutcome:
+        """One step of a controlled stop (zero target); FINISHED once at rest."""
+        self._target[:] = 0.0
+        return self.step(self._target)
+
+    def at_rest(self, tol: float = 1e-6) -> bool:
+        """True when the commanded velocity and acceleration are zero (within ``tol``)."""
+        return bool(
+            np.all(np.abs(self.velocity) <= tol) and np.all(np.abs(self.acceleration) <= tol)
+        )
+
+    def _fail(self, why: str) -> LimiterOutcome:
+        """Brake to zero with the independent brake instance (or, if that fails too, by hand)."""
+        self.errors += 1
+        self.last_error = why
+        b, bo = self._brake_inp, self._brake_out
+        b.current_position = [0.0] * self.n
+        b.current_velocity = self.velocity.tolist()
+        b.current_acceleration = self.acceleration.tolist()
+        try:
+            result = self._brake_otg.update(b, bo)
+        except (RuntimeError, ruckig.RuckigError):
+            result = ruckig.Result.Error
+        if result in _RESULT_OUTCOME:
+            self.velocity[:] = bo.new_velocity
+            self.acceleration[:] = bo.new_acceleration
+            self.jerk[:] = bo.new_jerk
+        else:
+            self._hand_brake()
+        self._inp.current_velocity = self.velocity.tolist()
+        self._inp.current_acceleration = self.acceleration.tolist()
+        return LimiterOutcome.ERROR
+
+    def _hand_brake(self) -> None:
+        """Last resort: decelerate at the acceleration limit, ramped by the jerk limit."""
+        T = self.period
+        want = np.clip(-self.velocity / T, -self.a_max, self.a_max)
+        acc = np.clip(want, self.acceleration - self.j_max * T, self.acceleration + self.j_max * T)
+        new_v = self.velocity + acc * T
+        crossed = new_v * self.velocity < 0.0
+        new_v[crossed] = 0.0  # never brake through zero into the opposite direction
+        acc[crossed] = 0.0
+        self.jerk[:] = (acc - self.acceleration) / T
+        self.velocity[:] = new_v
+        self.acceleration[:] = acc
