@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drivers.skin_can import (  # noqa: E402
+from drivers.skin_can import (
     SkinDecoder,
     UnitSpec,
     accel_message,
@@ -81,7 +81,7 @@ def main() -> int:
     """Run the benchmark and print the figures."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=300_000, help="total frames (all buses)")
-    ap.add_argument("--batch-frames", type=int, default=3_000, help="frames per timed batch")
+    ap.add_argument("--batch-frames", type=int, default=2_000, help="frames per timed batch")
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
 
@@ -95,7 +95,7 @@ def main() -> int:
     decoders: list[SkinDecoder] = []
     streams: list[list[tuple[can.Message, float]]] = []
     first = 0
-    for bus in range(N_BUSES):
+    for _bus in range(N_BUSES):
         units = []
         for i, n in enumerate(BUS_SENSORS):
             units.append(UnitSpec(unit_id=10 + i, n_sensors=n, first_index=first))
@@ -131,8 +131,10 @@ def main() -> int:
     acc = sum(d.counters.accepted for d in decoders)
     frames = sum(d.counters.frames for d in decoders)
     crc = sum(d.counters.crc for d in decoders)
+    lost = sum(d.counters.lost for d in decoders)
     print(
-        f"skin_can decode: {frames} frames ({acc} accepted, {crc} bad CRC) on {N_BUSES} buses, "
+        f"skin_can decode: {frames} frames ({acc} accepted, {crc} bad CRC, {lost} lost) "
+        f"on {N_BUSES} buses, "
         f"{n_total} sensors, {len(rates)} batches of ~{total // n_batches} frames"
     )
     print(f"  median {median:,.0f} frames/s   p99 (slowest 1 % of batches) {p99:,.0f} frames/s")

@@ -2,8 +2,9 @@
 
 One :class:`SkinDecoder` decodes one bus. It writes proximity readings into per-sensor arrays
 that several decoders (one per bus) may share, each owning a disjoint index range, and keeps
-IMU and STATUS data in per-unit arrays. :meth:`SkinDecoder.feed` never raises and allocates
-nothing on the hot path beyond Python's small ints and floats.
+IMU and STATUS data in per-unit arrays, all preallocated at construction.
+:meth:`SkinDecoder.feed` never raises; per frame it only does list and bytes indexing, scalar
+writes into those arrays and a few small int/float/tuple temporaries (no arrays, no buffers).
 
 Checks, in order (the first failing check names the drop reason; see the spec's "What the
 receiver must do with bad input"):
@@ -234,8 +235,10 @@ class SkinDecoder:
         t_rx: ``float64 (n_total_sensors,)``: receive time of the frame that carried each
             reading, s; ``-inf`` when never received. Initialised in this decoder's ranges.
         unit_index: ``unit_id -> row`` in the per-unit arrays.
-        imu_accel: ``float64 (n_units, 3)``: acceleration in the unit frame, m/s^2 (NaN never).
-        imu_gyro: ``float64 (n_units, 3)``: angular rate in the unit frame, rad/s (NaN never).
+        imu_accel: ``float64 (n_units, 3)``: acceleration in the unit frame, m/s^2; NaN until
+            the first ACCEL frame.
+        imu_gyro: ``float64 (n_units, 3)``: angular rate in the unit frame, rad/s; NaN until the
+            first GYRO frame.
         imu_accel_t: ``float64 (n_units,)``: receive time of the last ACCEL frame, s, or -inf.
         imu_gyro_t: ``float64 (n_units,)``: receive time of the last GYRO frame, s, or -inf.
         imu_t: ``float64 (n_units,)``: receive time of the last ACCEL or GYRO frame, s, or -inf.
@@ -336,6 +339,9 @@ class SkinDecoder:
         self.status_faults: npt.NDArray[np.uint16] = np.zeros(n_units, np.uint16)
         self.status_t: npt.NDArray[np.float64] = np.full(n_units, -np.inf)
 
+        # Flat views of the (n_units, 3) IMU arrays: scalar writes without temporary objects.
+        self._accel_flat: npt.NDArray[np.float64] = self.imu_accel.reshape(-1)
+        self._gyro_flat: npt.NDArray[np.float64] = self.imu_gyro.reshape(-1)
         # Hot-path lookup tables (plain lists: fastest indexing from Python).
         self._status_window = max(stale, _STATUS_WINDOW_MIN)
         self._row: list[int] = [-1] * (MAX_UNIT_ID + 1)
@@ -489,17 +495,18 @@ class SkinDecoder:
                 self.status_t[row] = t
             else:
                 x, y, z = _IMU.unpack_from(data)
+                i = 3 * row
                 if ftype == 4:
-                    vec = self.imu_accel[row]
-                    vec[0] = x * ACCEL_LSB
-                    vec[1] = y * ACCEL_LSB
-                    vec[2] = z * ACCEL_LSB
+                    flat = self._accel_flat
+                    flat[i] = x * ACCEL_LSB
+                    flat[i + 1] = y * ACCEL_LSB
+                    flat[i + 2] = z * ACCEL_LSB
                     self.imu_accel_t[row] = t
                 else:
-                    vec = self.imu_gyro[row]
-                    vec[0] = x * GYRO_LSB
-                    vec[1] = y * GYRO_LSB
-                    vec[2] = z * GYRO_LSB
+                    flat = self._gyro_flat
+                    flat[i] = x * GYRO_LSB
+                    flat[i + 1] = y * GYRO_LSB
+                    flat[i + 2] = z * GYRO_LSB
                     self.imu_gyro_t[row] = t
                 self.imu_t[row] = t
             self._unit_seen[row] = True

@@ -77,8 +77,10 @@ def replay_log(
     feed = decoder.feed
     try:
         reader = can.LogReader(p)
-    except ValueError as exc:
-        raise ValueError(f"cannot read CAN log {p}: {exc}") from exc
+    except OSError:
+        raise
+    except Exception as exc:  # unknown suffix (ValueError), bad header (e.g. BLFParseError)
+        raise ValueError(f"cannot read CAN log {p}: {type(exc).__name__}: {exc}") from exc
     try:
         with reader:
             for msg in reader:

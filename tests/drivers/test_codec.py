@@ -115,12 +115,12 @@ def test_status_layout() -> None:
         (lambda: encode_prox(0, 0, 16, [0, 0, 0]), r"counter must be in 0\.\.15, got 16"),
         (lambda: encode_prox(0, 0, 0, [0, 0]), r"distances_mm must have exactly 3 values, got 2"),
         (lambda: encode_prox(0, 0, 0, [0, 0, 0x10000]), r"distances_mm\[2\] .* got 65536"),
-        (lambda: encode_prox(0, 0, 0, [0, 1.5, 0]), r"distances_mm\[1\] must be an integer"),
+        (lambda: encode_prox(0, 0, 0, [0, 1.5, 0]), r"distances_mm\[1\] must be an integer"),  # type: ignore[list-item]
         (lambda: encode_prox(0, 0, True, [0, 0, 0]), r"counter must be an integer"),
         (lambda: encode_accel(0, 0, [0.0, math.nan, 0.0]), r"xyz_mps2\[y\] is NaN"),
         (lambda: encode_accel(0, 0, [0.0, 0.0]), r"xyz_mps2 must have exactly 3 values"),
         (lambda: encode_gyro(0, -1, [0.0, 0.0, 0.0]), r"counter .* got -1"),
-        (lambda: encode_gyro(0, 0, ["a", 0.0, 0.0]), r"xyz_radps\[x\] must be a number"),
+        (lambda: encode_gyro(0, 0, ["a", 0.0, 0.0]), r"xyz_radps\[x\] must be a number"),  # type: ignore[list-item]
         (lambda: encode_status(0, 0, 3, 1, 0, 0), r"state must be 0 \(ok\), 1 \(starting\)"),
         (lambda: encode_status(0, 0, 0, 256, 0, 0), r"sensor_count .* got 256"),
         (lambda: encode_status(0, 0, 0, 1, 0x10000, 0), r"firmware_version .* got 65536"),

@@ -184,28 +184,53 @@ def flipped(msg: can.Message, byte: int, bit: int) -> can.Message:
     return msg
 
 
-def extended(msg: can.Message) -> can.Message:
-    msg.is_extended_id = True
-    return msg
-
-
-def fd(msg: can.Message) -> can.Message:
-    msg.is_fd = True
+def flag(msg: can.Message, name: str) -> can.Message:
+    setattr(msg, name, True)
     return msg
 
 
 CASES: list[tuple[str, can.Message, DropReason]] = [
-    ("error frame", can.Message(is_error_frame=True, arbitration_id=0x20000004), DropReason.ERROR_FRAME),
-    ("error frame with valid payload", extended(good()), DropReason.TYPE),
-    ("remote", can.Message(arbitration_id=0x83, is_extended_id=False, is_remote_frame=True, dlc=8), DropReason.REMOTE),
+    (
+        "error frame",
+        can.Message(is_error_frame=True, arbitration_id=0x20000004),
+        DropReason.ERROR_FRAME,
+    ),
+    ("error flag on a valid frame", flag(good(), "is_error_frame"), DropReason.ERROR_FRAME),
+    ("remote flag on a valid frame", flag(good(), "is_remote_frame"), DropReason.REMOTE),
+    (
+        "remote",
+        can.Message(arbitration_id=0x83, is_extended_id=False, is_remote_frame=True, dlc=8),
+        DropReason.REMOTE,
+    ),
     ("dlc 6", with_data(good(), bytes(6)), DropReason.DLC),
     ("dlc 0", with_data(good(), b""), DropReason.DLC),
-    ("dlc field 6, 8 bytes", can.Message(arbitration_id=0x83, is_extended_id=False, dlc=6, data=bytes(prox_message(3, 0, 0, [1, 2, 3]).data)), DropReason.DLC),
-    ("extended id", extended(good()), DropReason.TYPE),
-    ("fd frame", fd(good()), DropReason.TYPE),
-    ("id above 0x7ff", can.Message(arbitration_id=0x883, is_extended_id=False, data=bytes(good().data)), DropReason.TYPE),
-    ("huge id", can.Message(arbitration_id=1 << 80, is_extended_id=False, data=bytes(8)), DropReason.TYPE),
-    ("negative id", can.Message(arbitration_id=-1, is_extended_id=False, data=bytes(8)), DropReason.TYPE),
+    (
+        "dlc field 6, 8 bytes",
+        can.Message(
+            arbitration_id=0x83,
+            is_extended_id=False,
+            dlc=6,
+            data=bytes(prox_message(3, 0, 0, [1, 2, 3]).data),
+        ),
+        DropReason.DLC,
+    ),
+    ("extended id", flag(good(), "is_extended_id"), DropReason.TYPE),
+    ("fd frame", flag(good(), "is_fd"), DropReason.TYPE),
+    (
+        "id above 0x7ff",
+        can.Message(arbitration_id=0x883, is_extended_id=False, data=bytes(good().data)),
+        DropReason.TYPE,
+    ),
+    (
+        "huge id",
+        can.Message(arbitration_id=1 << 80, is_extended_id=False, data=bytes(8)),
+        DropReason.TYPE,
+    ),
+    (
+        "negative id",
+        can.Message(arbitration_id=-1, is_extended_id=False, data=bytes(8)),
+        DropReason.TYPE,
+    ),
     ("bad crc", flipped(good(), 7, 0), DropReason.CRC),
     ("bad crc payload", flipped(good(), 2, 5), DropReason.CRC),
     ("reserved type 0", hand_frame(0x0, 3, bytes(6), 0, 0), DropReason.TYPE),
@@ -217,14 +242,24 @@ CASES: list[tuple[str, can.Message, DropReason]] = [
     ("unknown unit, bad bank", prox_message(50, 15, 0, [1, 2, 3]), DropReason.UNIT),
     ("bank beyond sensors", prox_message(3, 3, 0, [1, 2, 3]), DropReason.BANK),
     ("bank beyond 1-bank unit", prox_message(0, 1, 0, [1, 2, 3]), DropReason.BANK),
-    ("bad bank and bad crc: crc first", flipped(prox_message(3, 3, 0, [1, 2, 3]), 0, 0), DropReason.CRC),
-    ("unknown unit and bad crc: crc first", flipped(prox_message(50, 0, 0, [1, 2, 3]), 1, 1), DropReason.CRC),
-    ("reserved type and bad crc: crc first", flipped(hand_frame(0x2, 3, bytes(6), 0, 0), 7, 7), DropReason.CRC),
+    (
+        "bad bank and bad crc: crc first",
+        flipped(prox_message(3, 3, 0, [1, 2, 3]), 0, 0),
+        DropReason.CRC,
+    ),
+    (
+        "unknown unit and bad crc: crc first",
+        flipped(prox_message(50, 0, 0, [1, 2, 3]), 1, 1),
+        DropReason.CRC,
+    ),
+    (
+        "reserved type and bad crc: crc first",
+        flipped(hand_frame(0x2, 3, bytes(6), 0, 0), 7, 7),
+        DropReason.CRC,
+    ),
     ("accel with bank nibble", hand_frame(0x4, 3, bytes(6), 1, 0), DropReason.BANK),
     ("status with bank nibble", hand_frame(0x6, 127, bytes(6), 15, 0), DropReason.BANK),
 ]
-CASES[1] = ("error frame with valid payload", good(), DropReason.ERROR_FRAME)
-CASES[1][1].is_error_frame = True
 
 
 @pytest.mark.parametrize(("name", "msg", "reason"), CASES, ids=[c[0] for c in CASES])
@@ -316,7 +351,7 @@ def test_malformed_message_fields_are_dropped(msg: can.Message) -> None:
 def test_unusual_but_valid_field_types_are_accepted() -> None:
     dec = make_decoder()
     m = good()
-    m.data = bytes(m.data)
+    m.data = bytes(m.data)  # type: ignore[assignment]
     assert dec.feed(m, np.float64(1.0))
     m = prox_message(3, 0, 1, [4, 5, 6])
     m.data = list(m.data)  # type: ignore[assignment]
@@ -469,13 +504,19 @@ def test_counters_api() -> None:
     ("kwargs", "match"),
     [
         ({"units": [UnitSpec(1, 3, 0), UnitSpec(1, 3, 3)]}, r"unit_id 1 is configured twice"),
-        ({"units": [UnitSpec(1, 3, 0), UnitSpec(2, 3, 2)]}, r"unit 2: sensor range 2\.\.4 overlaps unit 1"),
+        (
+            {"units": [UnitSpec(1, 3, 0), UnitSpec(2, 3, 2)]},
+            r"unit 2: sensor range 2\.\.4 overlaps unit 1",
+        ),
         ({"units": [UnitSpec(1, 3, 9)]}, r"unit 1: sensors 9\.\.11 exceed n_total_sensors=10"),
         ({"units": [(1, 3, 0)]}, r"units\[0\] must be a UnitSpec"),
         ({"stale_after": 0.0}, r"stale_after must be finite and > 0"),
         ({"stale_after": math.nan}, r"stale_after"),
         ({"n_total_sensors": -1}, r"n_total_sensors must be >= 0"),
-        ({"raw_mm": np.zeros(10, dtype=np.int32)}, r"raw_mm must have dtype uint16 and shape \(10,\)"),
+        (
+            {"raw_mm": np.zeros(10, dtype=np.int32)},
+            r"raw_mm must have dtype uint16 and shape \(10,\)",
+        ),
         ({"raw_mm": np.zeros(9, dtype=np.uint16)}, r"raw_mm .* got dtype uint16 and shape \(9,\)"),
         ({"t_rx": np.zeros(10, dtype=np.float32)}, r"t_rx must have dtype float64"),
         ({"t_rx": [0.0] * 10}, r"t_rx must be a numpy array"),
@@ -675,7 +716,8 @@ def frame_streams(draw: st.DrawFn) -> list[tuple[can.Message, float]]:
         t += draw(st.sampled_from([0.0, 0.001, 0.001, 0.005, 0.02, 0.02, 0.059, 0.061, 0.2, 0.35]))
         what = draw(
             st.sampled_from(
-                ["ok"] * 6 + ["repeat", "skip", "flip", "dlc", "random", "unknown", "bank", "special"]
+                ["ok"] * 6
+                + ["repeat", "skip", "flip", "dlc", "random", "unknown", "bank", "special"]
             )
         )
         if what == "random":
@@ -715,7 +757,9 @@ def frame_streams(draw: st.DrawFn) -> list[tuple[can.Message, float]]:
             msg.data = msg.data[:n]
             msg.dlc = draw(st.sampled_from([n, 8]))
         elif what == "special":
-            flag = draw(st.sampled_from(["is_error_frame", "is_remote_frame", "is_extended_id", "is_fd"]))
+            flag = draw(
+                st.sampled_from(["is_error_frame", "is_remote_frame", "is_extended_id", "is_fd"])
+            )
             setattr(msg, flag, True)
         out.append((msg, t))
     return out
@@ -753,7 +797,9 @@ def test_random_junk_never_raises_and_is_never_accepted(
     for msg, t in stream:
         if dec.feed(msg, t):
             # only a frame that happens to be fully valid may be accepted
-            assert not (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd)
+            assert not (
+                msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd
+            )
             assert len(msg.data) == 8 and msg.dlc == 8
             aid = msg.arbitration_id
             assert bitwise_crc8(bytes([aid & 0xFF, aid >> 8]) + bytes(msg.data[:7])) == msg.data[7]
