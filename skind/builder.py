@@ -12,7 +12,10 @@ from typing import Any
 from hal.interface import ArmBackend, RobotSpec
 from hal.registry import backend_class
 from skind.config import SkindConfig
-from skind.control import Controller, ControlStatus, TaskRef, make_controller
+from skind.control.base import Controller, ControlStatus
+from skind.control.body import BodyModel
+from skind.control.factory import make_controller
+from skind.control.task import TaskRef
 from skind.kinematics import Kinematics, resolve_urdf
 from skind.limiter import Limiter
 from skind.tracking import GoalTracker
@@ -72,6 +75,7 @@ class Components:
     tracker: GoalTracker
     limiter: Limiter
     cloud: ObstacleCloud
+    body: BodyModel
     perception: Any = None
     emulator: Any = None
     telemetry: Any = None
@@ -97,7 +101,12 @@ def build_components(cfg: SkindConfig, recorder: Any = None) -> Components:
     kin = Kinematics(r.urdf, r.joints, r.tool.link, r.tool.xyz, r.tool.rpy)
     lim = r.limits
     limiter = Limiter(lim.dq_max, lim.ddq_max, lim.dddq_max, cfg.loop.period)
-    controller = make_controller(cfg, kin)
+    cc = cfg.controller
+    body = BodyModel(kin, r.body)
+    controller = make_controller(
+        cc.kind, kin, lim, cc.ik, cfg.loop.period, qp=cc.qp, flacco=cc.flacco, body=body,
+        box=cc.box,
+    )
     arm = make_arm(cfg)
     comps = Components(
         arm=arm,
@@ -108,6 +117,7 @@ def build_components(cfg: SkindConfig, recorder: Any = None) -> Components:
         tracker=GoalTracker(cfg.controller.ik, cfg.controller.goal),
         limiter=limiter,
         cloud=ObstacleCloud(capacity=512),
+        body=body,
         recorder=recorder,
     )
     return comps

@@ -10,15 +10,13 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, model_validator
 
+from skind.configbase import Model, PositiveFloat, Vec3, Vec7, format_loc
+from skind.control.params import BodyConfig, FlaccoConfig, JointBoxConfig, QpConfig
 from skind.errors import ConfigError
-
-Vec3 = tuple[float, float, float]
-Vec7 = tuple[float, float, float, float, float, float, float]
-PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 
 #: Panda joint limits, seed tables 3.2 (position, velocity, acceleration) plus Franka's jerk limits.
 PANDA_Q_MIN: Vec7 = (-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973)
@@ -30,12 +28,6 @@ PANDA_DDDQ_MAX: Vec7 = (7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0
 PANDA_Q_READY: Vec7 = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
-
-
-class Model(BaseModel):
-    """Base for every configuration model: frozen, unknown keys refused, no NaN."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class JointLimits(Model):
@@ -79,6 +71,8 @@ class RobotConfig(Model):
     tool: ToolFrame = ToolFrame()
     limits: JointLimits = JointLimits()
     q_home: Vec7 = PANDA_Q_READY
+    #: the arm's body as capsules: avoidance control points and the skin's self-filter
+    body: BodyConfig = BodyConfig()
 
 
 class Workspace(Model):
@@ -206,6 +200,9 @@ class ControllerConfig(Model):
     kind: Literal["none", "qp", "flacco"] = "qp"
     ik: IkConfig = IkConfig()
     goal: GoalConfig = GoalConfig()
+    qp: QpConfig = QpConfig()
+    flacco: FlaccoConfig = FlaccoConfig()
+    box: JointBoxConfig = JointBoxConfig()
 
 
 class ZenohConfig(Model):
@@ -239,28 +236,18 @@ class SkindConfig(Model):
         return self
 
 
-def _format_loc(loc: tuple[int | str, ...]) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        else:
-            out += ("." if out else "") + part
-    return out or "<root>"
-
-
 def parse_config(data: dict[str, Any], path: Path | str | None = None) -> SkindConfig:
     """Validate a configuration mapping; raise ConfigError naming the file and key."""
     try:
         return SkindConfig.model_validate(data)
     except ValidationError as exc:
         err = exc.errors()[0]
-        key = _format_loc(tuple(err["loc"]))
+        key = format_loc(tuple(err["loc"]))
         msg = err["msg"]
         if err["type"] == "extra_forbidden":
             msg = "unknown key"
         elif err["type"] == "missing" and err["loc"] and isinstance(err["loc"][-1], int):
-            key = _format_loc(tuple(err["loc"][:-1]))
+            key = format_loc(tuple(err["loc"][:-1]))
             msg = f"too few values: item [{err['loc'][-1]}] is missing"
         elif err["type"] == "too_long":
             msg = f"too many values: {msg}"

@@ -339,6 +339,10 @@ class Daemon:
         self.c.tracker.clear()
         self.goal_id = None
         self.c.limiter.reset(np.zeros(self.arm.n_dof))
+        try:
+            self.arm.deactivate()
+        except Exception as exc:  # a dead link may refuse even this; the fault text stays
+            log.warning("deactivate after fault: %s", exc)
         log.error("fault: %s", why)
         self._offer_state()
 

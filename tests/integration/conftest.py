@@ -1,0 +1,43 @@
+"""Fixtures for whole-daemon tests: free loopback ports and configurations that use them."""
+
+from __future__ import annotations
+
+import socket
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from skind.config import SkindConfig, load_config
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def config_with(overrides: dict[str, Any], base: SkindConfig | None = None) -> SkindConfig:
+    """The embedded default with nested ``overrides`` applied."""
+    data = (base or load_config()).model_dump()
+
+    def merge(dst: dict[str, Any], src: dict[str, Any]) -> None:
+        for k, v in src.items():
+            if isinstance(v, dict) and isinstance(dst.get(k), dict):
+                merge(dst[k], v)
+            else:
+                dst[k] = v
+
+    merge(data, overrides)
+    return SkindConfig.model_validate(data)
+
+
+@pytest.fixture
+def endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+def write_toml(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
