@@ -22,7 +22,7 @@ from typing import Annotated, Any
 from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError
 from pydantic_core import ErrorDetails
 
-from skind.config import Vec3, Workspace
+from skind.config import Workspace
 from skind.errors import GoalError
 
 __all__ = ["ORIENTATION_TOLERANCE", "Goal", "GoalRequest", "parse_goal"]
@@ -75,6 +75,17 @@ class Goal:
     max_speed: float
 
 
+#: JSON names of the types json.loads returns, for messages.
+_JSON_KINDS: dict[type, str] = {
+    list: "array",
+    str: "string",
+    int: "number",
+    float: "number",
+    bool: "boolean",
+    type(None): "null",
+}
+
+
 def _short_repr(value: Any, limit: int = 40) -> str:
     text = repr(value)
     return text if len(text) <= limit else text[: limit - 3] + "..."
@@ -116,11 +127,13 @@ def _decode(payload: bytes) -> dict[str, Any]:
     if not payload.strip():
         raise GoalError("not JSON: empty payload")
     try:
-        # Python's json accepts the NaN/Infinity literals; they decode to floats that the model
-        # then refuses as non-finite, so both spellings of "not a finite number" are refused.
-        data = json.loads(payload)
+        text = payload.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise GoalError(f"not JSON: not UTF-8 ({exc.reason} at byte {exc.start})") from None
+    try:
+        # Python's json accepts the NaN/Infinity literals; they decode to floats that the model
+        # then refuses as non-finite, so both spellings of "not a finite number" are refused.
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise GoalError(f"not JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
     except ValueError as exc:  # e.g. an integer literal longer than Python's digit limit
@@ -128,7 +141,8 @@ def _decode(payload: bytes) -> dict[str, Any]:
     except RecursionError:
         raise GoalError("not JSON: nested too deeply") from None
     if not isinstance(data, dict):
-        raise GoalError(f"goal must be a JSON object, got {type(data).__name__}")
+        kind = _JSON_KINDS.get(type(data), type(data).__name__)
+        raise GoalError(f"goal must be a JSON object, got {kind}")
     return data
 
 
@@ -163,7 +177,7 @@ def parse_goal(
         raise GoalError(_describe(errors[0]) + more) from None
 
     x, y, z = req.position
-    position: Vec3 = (x, y, z)
+    position = (x, y, z)
     outside = workspace.contains(position)
     if outside is not None:
         raise GoalError(f"position: {outside}")

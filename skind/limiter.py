@@ -11,6 +11,7 @@ too, with a hand-made acceleration ramp).
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -108,10 +109,14 @@ class Limiter:
 
     def step(self, target: FloatArray) -> LimiterOutcome:
         """Advance one period towards ``target`` (rad/s); the command is in ``self.velocity``."""
-        np.clip(target, -self.v_max, self.v_max, out=self._target)
-        np.nan_to_num(self._target, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+        tgt = self._target
+        if not math.isfinite(float(np.add.reduce(target))):
+            # a NaN or inf anywhere: never pass it on; brake instead
+            tgt[:] = 0.0
+        else:
+            np.clip(target, -self.v_max, self.v_max, out=tgt)
         inp, out = self._inp, self._out
-        inp.target_velocity = self._target.tolist()
+        inp.target_velocity = tgt.tolist()
         try:
             result = self._otg.update(inp, out)
         except (RuntimeError, ruckig.RuckigError) as exc:

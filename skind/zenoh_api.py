@@ -1,27 +1,29 @@
 """skind's Zenoh interface: state, points and diagnostics out; goal, stop and recover in.
 
-This module implements ``shared/spec/zenoh-api.md`` (version 1) on the daemon side:
+This module implements ``shared/spec/zenoh-api.md`` (version 1) on the daemon side. Keys, all
+under ``<prefix>/<robot>/``, and who serves them:
 
-============================  ============  =================================================
-key                           kind          handled by
-============================  ============  =================================================
-``<prefix>/<robot>/state``        publisher     telemetry thread, from :meth:`offer_state`
-``<prefix>/<robot>/points``       publisher     telemetry thread, from :meth:`offer_points`
-``<prefix>/<robot>/diagnostics``  publisher     telemetry thread, every 1/``diagnostics_rate_hz``
-``<prefix>/<robot>/goal``         queryable     Zenoh callback thread (short)
-``<prefix>/<robot>/stop``         queryable     Zenoh callback thread (short)
-``<prefix>/<robot>/recover``      queryable     a recovery worker thread (blocking call)
-``<prefix>/<robot>/alive``        liveliness    declared while the interface is open
-============================  ============  =================================================
+- ``state``, ``points``, ``diagnostics``: publishers, put by the telemetry thread (state and
+  points from :meth:`ZenohInterface.offer_state` / :meth:`ZenohInterface.offer_points`,
+  diagnostics every ``1 / diagnostics_rate_hz`` s);
+- ``goal``, ``stop``: queryables answered in Zenoh's callback threads (short);
+- ``recover``: queryable answered by a recovery worker thread (the call blocks);
+- ``alive``: liveliness token, declared while the interface is open.
 
 Threads. The 1 kHz loop only calls :meth:`ZenohInterface.offer_state` and
-:meth:`ZenohInterface.offer_points`; they snapshot the values under a lock held for a few
-hundred nanoseconds, and wake the single telemetry thread, which serialises to JSON and
-publishes. When that thread falls behind, the newest sample wins and the overwritten ones are
-counted (``dropped_states``, ``dropped_points``). Queryable callbacks run in Zenoh's threads and
-only parse, call the non-blocking :class:`DaemonPort` methods and reply; a recovery, which may
-block for seconds, runs on its own worker thread that replies when it is done (a Zenoh
-:class:`zenoh.Query` stays answerable until it is dropped).
+:meth:`ZenohInterface.offer_points`; they snapshot the values into one tuple and store its
+reference (atomic under the GIL): no lock, no syscall, no JSON, no Zenoh call. The single
+telemetry thread wakes every half state period (``0.5 / state_rate_hz``), takes the newest
+snapshot if it has not published it yet, serialises it and puts it. Waking that thread from the
+loop instead (``Event.set``) was measured at 10-20 µs per call on the loop thread against about
+1 µs for the store (``benchmarks/telemetry.py``); the price of polling is at most half a state
+period of extra latency. When the thread falls behind, the newest sample wins and the
+overwritten ones are counted (``dropped_states``, ``dropped_points``).
+
+Queryable callbacks run in Zenoh's threads and only parse, call the non-blocking
+:class:`DaemonPort` methods and reply; a recovery, which may block for seconds, runs on its own
+worker thread that replies when it is done (a Zenoh :class:`zenoh.Query` stays answerable
+until it is dropped).
 
 Non-finite numbers. JSON has no NaN. A non-finite ``min_distance`` is published as ``null``
 (the spec allows null, meaning nothing is perceived). Any other non-finite field makes the whole
@@ -48,8 +50,17 @@ from numpy.typing import NDArray
 from skind.config import IkConfig, Workspace, ZenohConfig
 from skind.errors import ConfigError, GoalError, SkindError
 from skind.goals import Goal, parse_goal
+from skind.zenoh_client import zenoh_error_text
 
-__all__ = ["DaemonPort", "Keys", "ZenohInterface", "build_zenoh_config"]
+__all__ = [
+    "DaemonPort",
+    "Keys",
+    "ZenohInterface",
+    "build_zenoh_config",
+    "jsonable",
+    "points_payload",
+    "state_payload",
+]
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +77,7 @@ _PointsSnap = tuple[float, NDArray[np.float64], NDArray[np.int64]]
 
 
 class DaemonPort(Protocol):
-    """What the interface needs from the daemon; every method is called from Zenoh's threads.
+    """What the interface needs from the daemon; no method is called from the loop thread.
 
     ``mode``, ``submit_goal`` and ``submit_stop`` run in Zenoh callback threads and must be
     thread-safe and must not block (queue the request for the loop thread). ``recover`` runs
@@ -218,15 +229,15 @@ def state_payload(snap: _StateSnap) -> bytes:
     doc = {
         "t": float(t),
         "seq": int(seq),
-        "mode": str(mode),
+        "mode": mode if isinstance(mode, str) else str(mode),
         "q": _floats(q, 7, "q"),
         "dq": _floats(dq, 7, "dq"),
         "ee_position": _floats(ee_position, 3, "ee_position"),
         "ee_orientation": _floats(ee_orientation, 4, "ee_orientation"),
-        "goal_id": None if goal_id is None else str(goal_id),
+        "goal_id": goal_id if goal_id is None or isinstance(goal_id, str) else str(goal_id),
         "min_distance": min_distance,
         "stale_sensors": int(stale),
-        "fault": None if fault is None else str(fault),
+        "fault": fault if fault is None or isinstance(fault, str) else str(fault),
     }
     try:
         return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
@@ -307,16 +318,18 @@ class ZenohInterface:
         ...  # loop thread: zi.offer_state(...) at cfg.zenoh.state_rate_hz, zi.offer_points(...)
         zi.close()
 
-    The caller decimates :meth:`offer_state` to ``cfg.state_rate_hz``; the interface publishes
-    every state it is offered unless the telemetry thread is still busy with an earlier one.
+    The caller decimates :meth:`offer_state` to ``cfg.state_rate_hz``; the telemetry thread
+    looks for a new snapshot every half state period and publishes the newest one it finds.
 
     Attributes:
         keys: the key expressions in use.
         published_states: state samples put on Zenoh.
-        dropped_states: state samples overwritten by a newer one before they were published.
+        states_offered: calls of :meth:`offer_state`.
+        dropped_states: state samples overwritten by a newer one before they were taken.
         invalid_states: state samples refused (non-finite value, wrong vector length).
         published_points: point samples put on Zenoh.
-        dropped_points: point samples overwritten before they were published.
+        points_offered: calls of :meth:`offer_points`.
+        dropped_points: point samples overwritten before they were taken.
         publish_errors: puts that Zenoh refused.
         goals_accepted: goal requests accepted by the port.
         goals_refused: goal requests refused (bad payload or refused by the port).
@@ -332,17 +345,23 @@ class ZenohInterface:
         self._workspace = workspace
         self._ik = ik
         self._session: zenoh.Session | None = None
-        self._entities: list[Any] = []
+        self._queryables: list[zenoh.Queryable[None]] = []
         self._token: zenoh.LivelinessToken | None = None
         self._pub_state: zenoh.Publisher | None = None
         self._pub_points: zenoh.Publisher | None = None
         self._pub_diag: zenoh.Publisher | None = None
         self._closed = False
-        # Latest values offered by the loop; swapped out by the telemetry thread.
-        self._lock = threading.Lock()
+        # Newest snapshots, written only by the loop thread; the telemetry thread remembers the
+        # last one it took and publishes a snapshot when it is a different object.
         self._state: _StateSnap | None = None
         self._points: _PointsSnap | None = None
-        self._wake = threading.Event()
+        self._state_taken: _StateSnap | None = None
+        self._points_taken: _PointsSnap | None = None
+        self._states_taken = 0
+        self._points_taken_n = 0
+        self.states_offered = 0
+        self.points_offered = 0
+        self._poll = 0.5 / cfg.state_rate_hz
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None
         # Counters written from Zenoh threads and the telemetry thread.
@@ -352,10 +371,8 @@ class ZenohInterface:
         self._recover_lock = threading.Lock()
         self._recover_thread: threading.Thread | None = None
         self.published_states = 0
-        self.dropped_states = 0
         self.invalid_states = 0
         self.published_points = 0
-        self.dropped_points = 0
         self.nonfinite_points = 0
         self.publish_errors = 0
         self.goals_accepted = 0
@@ -382,7 +399,8 @@ class ZenohInterface:
         except zenoh.ZError as exc:
             raise SkindError(
                 f"cannot open the Zenoh session (mode {self._cfg.mode}, listen "
-                f"{list(self._cfg.listen)}, connect {list(self._cfg.connect)}): {exc}"
+                f"{list(self._cfg.listen)}, connect {list(self._cfg.connect)}): "
+                f"{zenoh_error_text(exc)}"
             ) from None
         try:
             self._declare(self._session)
@@ -407,10 +425,7 @@ class ZenohInterface:
             congestion_control=zenoh.CongestionControl.DROP,
         )
         self._pub_diag = s.declare_publisher(self.keys.diagnostics, encoding=JSON_ENCODING)
-        self._entities = [
-            self._pub_state,
-            self._pub_points,
-            self._pub_diag,
+        self._queryables = [
             s.declare_queryable(self.keys.goal, self._on_goal),
             s.declare_queryable(self.keys.stop, self._on_stop),
             s.declare_queryable(self.keys.recover, self._on_recover),
@@ -428,23 +443,22 @@ class ZenohInterface:
         if self._token is not None:
             self._undeclare(self._token)
             self._token = None
-        for entity in reversed(self._entities):
-            if not isinstance(entity, zenoh.Publisher):
-                self._undeclare(entity)
+        for queryable in self._queryables:
+            self._undeclare(queryable)
+        self._queryables = []
         worker = self._recover_thread
         if worker is not None:
             worker.join(RECOVER_JOIN_TIMEOUT)
             if worker.is_alive():
                 log.warning("recovery still running at close; its reply is lost")
         self._stopping.set()
-        self._wake.set()
         if self._thread is not None:
             self._thread.join()
             self._thread = None
-        for entity in self._entities:
-            if isinstance(entity, zenoh.Publisher):
-                self._undeclare(entity)
-        self._entities = []
+        for pub in (self._pub_state, self._pub_points, self._pub_diag):
+            if pub is not None:
+                self._undeclare(pub)
+        self._pub_state = self._pub_points = self._pub_diag = None
         if self._session is not None:
             session: Any = self._session  # the stub leaves close() unannotated
             try:
@@ -483,10 +497,11 @@ class ZenohInterface:
         stale_sensors: int,
         fault: str | None,
     ) -> None:
-        """Stash the newest state for the telemetry thread; cheap, never blocks on Zenoh.
+        """Stash the newest state for the telemetry thread; about 1 µs, never blocks.
 
         Arrays are copied here (tuples kept as they are), so the caller may pass its live
-        buffers. No JSON is built and no Zenoh call made on the caller's thread.
+        buffers. No lock, no JSON, no Zenoh call on the caller's thread. Call it from one
+        thread (the loop), decimated to ``state_rate_hz``.
 
         Args:
             t: loop time (s).
@@ -507,12 +522,8 @@ class ZenohInterface:
             t, seq, mode, _snap(q), _snap(dq), _snap(ee_position), _snap(ee_orientation),
             goal_id, min_distance, stale_sensors, fault,
         )  # fmt: skip
-        with self._lock:
-            if self._state is not None:
-                self.dropped_states += 1
-            self._state = snap
-        if not self._wake.is_set():
-            self._wake.set()
+        self._state = snap
+        self.states_offered += 1
 
     def offer_points(
         self, t: float, points: NDArray[np.float64], sensor_ids: NDArray[np.int64]
@@ -520,37 +531,43 @@ class ZenohInterface:
         """Stash the newest obstacle points (n, 3) and their sensor ids (n,); cheap.
 
         The arrays are copied, so views of the loop's preallocated buffers may be passed.
+        Call it from one thread (the loop).
         """
         snap = (
             float(t),
             np.array(points, dtype=np.float64, copy=True),
             np.array(sensor_ids, dtype=np.int64, copy=True),
         )
-        with self._lock:
-            if self._points is not None:
-                self.dropped_points += 1
-            self._points = snap
-        if not self._wake.is_set():
-            self._wake.set()
+        self._points = snap
+        self.points_offered += 1
+
+    @property
+    def dropped_states(self) -> int:
+        """State samples overwritten before the telemetry thread took them."""
+        pending = 1 if self._state is not self._state_taken else 0
+        return max(0, self.states_offered - self._states_taken - pending)
+
+    @property
+    def dropped_points(self) -> int:
+        """Point samples overwritten before the telemetry thread took them."""
+        pending = 1 if self._points is not self._points_taken else 0
+        return max(0, self.points_offered - self._points_taken_n - pending)
 
     # ------------------------------------------------------------------- telemetry thread
 
     def _telemetry(self) -> None:
         period = 1.0 / self._cfg.diagnostics_rate_hz
         next_diag = time.monotonic() + period
-        while not self._stopping.is_set():
-            timeout = next_diag - time.monotonic()
-            if timeout > 0.0:
-                self._wake.wait(timeout)
-            if self._stopping.is_set():
-                break
-            self._wake.clear()
-            with self._lock:
-                state, self._state = self._state, None
-                points, self._points = self._points, None
-            if state is not None:
+        while not self._stopping.wait(self._poll):
+            state = self._state
+            if state is not None and state is not self._state_taken:
+                self._state_taken = state
+                self._states_taken += 1
                 self._publish_state(state)
-            if points is not None:
+            points = self._points
+            if points is not None and points is not self._points_taken:
+                self._points_taken = points
+                self._points_taken_n += 1
                 self._publish_points(points)
             now = time.monotonic()
             if now >= next_diag:
@@ -611,9 +628,11 @@ class ZenohInterface:
         with self._stats_lock:
             timing = list(self._state_publish_ns)
             out: dict[str, Any] = {
+                "states_offered": self.states_offered,
                 "published_states": self.published_states,
                 "dropped_states": self.dropped_states,
                 "invalid_states": self.invalid_states,
+                "points_offered": self.points_offered,
                 "published_points": self.published_points,
                 "dropped_points": self.dropped_points,
                 "nonfinite_points": self.nonfinite_points,
@@ -704,25 +723,32 @@ class ZenohInterface:
             raise
 
     def _recover_worker(self, query: zenoh.Query) -> None:
+        with query:
+            try:
+                ok, doc = self._run_recover()
+            finally:
+                # Released before replying: a client that gets the answer may recover again.
+                self._recover_lock.release()
+            if ok:
+                self._reply(query, self.keys.recover, doc)
+            else:
+                self._reply_err(query, doc)
+
+    def _run_recover(self) -> tuple[bool, dict[str, Any]]:
         try:
-            with query:
-                try:
-                    mode = self._port.recover()
-                except Exception as exc:
-                    if isinstance(exc, SkindError):
-                        error = str(exc)
-                        log.warning("recovery refused: %s", error)
-                    else:
-                        error = f"internal error: {exc!r}"
-                        log.exception("recovery failed")
-                    doc: dict[str, Any] = {"error": error}
-                    try:
-                        doc["mode"] = self._port.mode
-                    except Exception:  # the error text matters more than the mode
-                        log.exception("port.mode failed")
-                    self._reply_err(query, doc)
-                else:
-                    log.info("recovered: mode %s", mode)
-                    self._reply(query, self.keys.recover, {"mode": mode})
-        finally:
-            self._recover_lock.release()
+            mode = self._port.recover()
+        except Exception as exc:
+            if isinstance(exc, SkindError):
+                error = str(exc)
+                log.warning("recovery refused: %s", error)
+            else:
+                error = f"internal error: {exc!r}"
+                log.exception("recovery failed")
+            doc: dict[str, Any] = {"error": error}
+            try:
+                doc["mode"] = self._port.mode
+            except Exception:  # the error text matters more than the mode
+                log.exception("port.mode failed")
+            return False, doc
+        log.info("recovered: mode %s", mode)
+        return True, {"mode": mode}

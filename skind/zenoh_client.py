@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import queue
+import re
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -34,6 +35,7 @@ __all__ = [
     "send_recover",
     "send_stop",
     "wait_for_state",
+    "zenoh_error_text",
 ]
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -70,6 +72,11 @@ class StateTimeoutError(SkindError, TimeoutError):
         self.last = last
 
 
+def zenoh_error_text(exc: BaseException) -> str:
+    """Return Zenoh's error message without the Rust source location it ends with."""
+    return re.sub(r"\s+at \S+\.rs:\d+\.?\s*$", "", str(exc))
+
+
 def open_client_session(endpoint: str = DEFAULT_ENDPOINT, mode: str = "client") -> zenoh.Session:
     """Open a Zenoh session that connects to ``endpoint`` with multicast scouting off.
 
@@ -99,7 +106,8 @@ def open_client_session(endpoint: str = DEFAULT_ENDPOINT, mode: str = "client") 
         return zenoh.open(conf)
     except zenoh.ZError as exc:
         raise NoDaemonError(
-            f"cannot connect to {endpoint} (is skind running and listening there?): {exc}"
+            f"cannot connect to {endpoint} (is skind running and listening there?): "
+            f"{zenoh_error_text(exc)}"
         ) from None
 
 

@@ -41,3 +41,21 @@ def endpoint() -> str:
 def write_toml(path: Path, text: str) -> Path:
     path.write_text(text)
     return path
+
+
+def wait_for_port(port: int, timeout: float = 60.0, proc: object = None) -> None:
+    """Block until something accepts TCP connections on 127.0.0.1:``port``."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc is not None and getattr(proc, "poll")() is not None:
+            raise RuntimeError(
+                f"process exited with {getattr(proc, 'returncode')} before listening"
+            )
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.settimeout(0.2)
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.integration.conftest import free_port
+from tests.integration.conftest import free_port, wait_for_port
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -33,6 +33,7 @@ def test_spec_client_against_skind_run(tmp_path: Path) -> None:
         start_new_session=True,
     )
     try:
+        wait_for_port(port, proc=daemon)
         client = subprocess.run(
             [sys.executable, str(ROOT / "tests" / "clients" / "spec_client.py"),
              "--endpoint", f"tcp/127.0.0.1:{port}"],
