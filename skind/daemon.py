@@ -395,14 +395,15 @@ class Daemon:
             t=st.t,
             seq=self.seq,
             mode=self._mode,
-            q=st.q.tolist(),
-            dq=st.dq.tolist(),
-            ee_position=p.tolist(),
-            ee_orientation=list(matrix_to_quat(R)),
+            q=st.q,
+            dq=st.dq,
+            ee_position=p,
+            ee_orientation=matrix_to_quat(R),
             goal_id=self.goal_id,
             min_distance=self.c.controller.min_distance,
             stale_sensors=0 if perception is None else perception.n_unknown,
             fault=self.fault,
+            stop_cause=self.stop_cause if self._mode in (Mode.STOPPING, Mode.STOPPED) else None,
         )
 
     def _watchdog(self) -> None:

@@ -221,7 +221,8 @@ def state_payload(snap: _StateSnap) -> bytes:
             wrong length.
 
     """
-    t, seq, mode, q, dq, ee_position, ee_orientation, goal_id, min_distance, stale, fault = snap
+    t, seq, mode, q, dq, ee_position, ee_orientation, goal_id, min_distance, stale, fault = snap[:11]
+    stop_cause = snap[11] if len(snap) > 11 else None
     if min_distance is not None:
         min_distance = float(min_distance)
         if not math.isfinite(min_distance):
@@ -238,6 +239,7 @@ def state_payload(snap: _StateSnap) -> bytes:
         "min_distance": min_distance,
         "stale_sensors": int(stale),
         "fault": fault if fault is None or isinstance(fault, str) else str(fault),
+        "stop_cause": stop_cause if stop_cause is None else str(stop_cause),
     }
     try:
         return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
@@ -496,6 +498,7 @@ class ZenohInterface:
         min_distance: float | None,
         stale_sensors: int,
         fault: str | None,
+        stop_cause: str | None = None,
     ) -> None:
         """Stash the newest state for the telemetry thread; about 1 µs, never blocks.
 
@@ -516,11 +519,13 @@ class ZenohInterface:
                 nothing is perceived.
             stale_sensors: number of sensors whose data is stale.
             fault: fault reason while in ``fault``, else None.
+            stop_cause: why the arm stopped while ``stopping``/``stopped`` (an added field:
+                readers that do not know it ignore it), else None.
 
         """
         snap = (
             t, seq, mode, _snap(q), _snap(dq), _snap(ee_position), _snap(ee_orientation),
-            goal_id, min_distance, stale_sensors, fault,
+            goal_id, min_distance, stale_sensors, fault, stop_cause,
         )  # fmt: skip
         self._state = snap
         self.states_offered += 1

@@ -50,6 +50,8 @@ STATE_FIELDS = {
     "min_distance": (float, type(None)),
     "stale_sensors": int,
     "fault": (str, type(None)),
+    # skind's addition (the spec allows added fields): why a protective stop holds
+    "stop_cause": (str, type(None)),
 }
 Q = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
 EE = (0.307, 0.0, 0.59)
