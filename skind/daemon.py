@@ -36,7 +36,7 @@ from skind.builder import Components, build_components
 from skind.config import SkindConfig
 from skind.errors import GoalError, SkindError
 from skind.goals import Goal
-from skind.limiter import LimiterOutcome
+from skind.limiter import CommandMonitor, LimiterOutcome
 from skind.sdnotify import Notifier
 from skind.timing import CycleStats, HybridTimer
 from skind.tracking import matrix_to_quat
@@ -91,6 +91,8 @@ class Daemon:
         n = self.arm.n_dof
         self.state = JointState.zeros(n)
         self.stats = CycleStats(self.period)
+        lim = cfg.robot.limits
+        self.monitor = CommandMonitor(lim.dq_max, lim.ddq_max, lim.dddq_max, self.period)
         self.notifier = Notifier()
         self._mode = Mode.IDLE
         self.fault: str | None = None
@@ -172,6 +174,7 @@ class Daemon:
                 "overruns": self.stats.overruns,
                 "read_timeouts": self.read_timeouts,
             },
+            "command": self.monitor.as_dict(),
             "controller": {
                 "kind": self.c.controller.name,
                 "fallbacks": self.controller_fallbacks,
@@ -261,6 +264,7 @@ class Daemon:
             perception.update(st.t, kin)
         self._take_commands()
         self._control(st)
+        self.monitor.observe(c.limiter.velocity)
         if arm.write(c.limiter.velocity) is not HalStatus.OK:
             self._enter_fault(arm.last_error or f"{arm.name}: write failed")
             return
@@ -347,7 +351,14 @@ class Daemon:
         self._offer_state()
 
     def _fault_cycle(self) -> None:
-        """In fault the backend is not touched; a recover request re-activates it here."""
+        """In fault no motion is commanded; a recover request re-activates the arm here.
+
+        Backends that can lose their link (``poll_reconnect``) try to reconnect with backoff
+        meanwhile; the fault still needs an operator's recover.
+        """
+        poll = getattr(self.arm, "poll_reconnect", None)
+        if poll is not None and self._recovery is None and not self._recover_lock.locked():
+            poll()
         req = self._recovery
         if req is not None:
             self._recovery = None
@@ -359,6 +370,7 @@ class Daemon:
                 req.error = str(exc)
             else:
                 self.c.limiter.reset(np.zeros(self.arm.n_dof))
+                self.monitor.reset(np.zeros(self.arm.n_dof))
                 self.fault = None
                 self.stop_cause = None
                 self._mode = Mode.IDLE

@@ -176,3 +176,71 @@ class Limiter:
         self.jerk[:] = (acc - self.acceleration) / T
         self.velocity[:] = new_v
         self.acceleration[:] = acc
+
+
+class CommandMonitor:
+    """Largest |velocity|, |acceleration| and |jerk| of the commanded stream, as limit ratios.
+
+    Acceleration and jerk are backward differences of the commanded velocity over one period,
+    as the robot's controller sees them (libfranka differentiates commands the same way).
+    """
+
+    def __init__(
+        self,
+        dq_max: Sequence[float],
+        ddq_max: Sequence[float],
+        dddq_max: Sequence[float],
+        period: float,
+    ) -> None:
+        self.inv_v = 1.0 / np.asarray(dq_max, dtype=float)
+        self.inv_a = 1.0 / (np.asarray(ddq_max, dtype=float) * period)
+        self.inv_j = 1.0 / (np.asarray(dddq_max, dtype=float) * period * period)
+        n = len(dq_max)
+        self._v = np.zeros(n)
+        self._dv = np.zeros(n)
+        self._tmp = np.zeros(n)
+        self._ddv = np.zeros(n)
+        self.samples = 0
+        self.max_velocity_ratio = 0.0
+        self.max_acceleration_ratio = 0.0
+        self.max_jerk_ratio = 0.0
+
+    def reset(self, velocity: FloatArray) -> None:
+        """Restart differencing from ``velocity`` (rad/s), e.g. after a fault; keeps the maxima."""
+        self._v[:] = velocity
+        self._dv[:] = 0.0
+        self.samples = 0
+
+    def observe(self, v: FloatArray) -> None:
+        """Account for the next commanded velocity (rad/s)."""
+        tmp = self._tmp
+        np.subtract(v, self._v, out=tmp)  # dv (rad/s per period)
+        np.subtract(tmp, self._dv, out=self._ddv)
+        self._dv[:] = tmp
+        self._v[:] = v
+        np.abs(v, out=tmp)
+        tmp *= self.inv_v
+        r = float(tmp.max())
+        if r > self.max_velocity_ratio:
+            self.max_velocity_ratio = r
+        if self.samples >= 1:
+            np.abs(self._dv, out=tmp)
+            tmp *= self.inv_a
+            r = float(tmp.max())
+            if r > self.max_acceleration_ratio:
+                self.max_acceleration_ratio = r
+        if self.samples >= 2:
+            np.abs(self._ddv, out=tmp)
+            tmp *= self.inv_j
+            r = float(tmp.max())
+            if r > self.max_jerk_ratio:
+                self.max_jerk_ratio = r
+        self.samples += 1
+
+    def as_dict(self) -> dict[str, float]:
+        """The three ratios."""
+        return {
+            "max_velocity_ratio": self.max_velocity_ratio,
+            "max_acceleration_ratio": self.max_acceleration_ratio,
+            "max_jerk_ratio": self.max_jerk_ratio,
+        }

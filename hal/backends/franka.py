@@ -151,6 +151,10 @@ def _shutdown_sockets(inodes: set[int]) -> int:
     return n
 
 
+#: how long (s) a restored link must answer TCP before the background reconnection uses it
+LINK_SETTLE_S = 2.0
+
+
 def _tcp_probe(ip: str, port: int, timeout: float) -> str | None:
     """Plain TCP connect to ``ip:port`` (releases the GIL); None if it answers, else why."""
     try:
@@ -255,6 +259,7 @@ class FrankaArm(ArmBackend):
         self._connected = False
         self._backoff = self.reconnect_backoff
         self._next_attempt = 0.0
+        self._link_seen: float | None = None
         self._cmd = np.zeros(7)
         self._prev_cmd = np.zeros(7)
         self._filtered = np.zeros(7)
@@ -498,6 +503,21 @@ class FrankaArm(ArmBackend):
             Lifecycle.UNCONFIGURED,
             Lifecycle.FINALIZED,
         ):
+            return False
+        # A server that has just started may accept TCP before it serves libfranka (and a
+        # libfranka connection to such a server blocks, holding the GIL): connect only once
+        # the port has answered for LINK_SETTLE_S.
+        probe = _tcp_probe(self._ip4 or self.ip, COMMAND_PORT, PROBE_TIMEOUT)
+        if probe is not None:
+            self.reconnect_attempts += 1
+            self.last_reconnect_error = probe
+            self._link_seen = None
+            self._next_attempt = now + self._backoff
+            self._backoff = min(2.0 * self._backoff, self.reconnect_backoff_max)
+            return False
+        if self._link_seen is None:
+            self._link_seen = now
+        if now - self._link_seen < LINK_SETTLE_S:
             return False
         if not self._lock.acquire(blocking=False):
             return False  # recover() or another call is working on the link

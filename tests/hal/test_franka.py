@@ -8,6 +8,8 @@ import sys
 from collections.abc import Iterator
 from typing import Any
 
+import time
+
 import numpy as np
 import pytest
 
@@ -15,7 +17,7 @@ pytest.importorskip("pylibfranka")
 pytest.importorskip("franky_sim")
 ruckig = pytest.importorskip("ruckig")
 
-from hal.backends.franka import FrankaArm  # noqa: E402
+from hal.backends.franka import LINK_SETTLE_S, FrankaArm  # noqa: E402
 from hal.errors import HardwareInitError  # noqa: E402
 from hal.interface import HalStatus, JointState, Lifecycle, RobotSpec  # noqa: E402
 from tests.franka_sim import (  # noqa: E402
@@ -315,7 +317,12 @@ def test_killed_sim_is_a_fault_then_restart_and_recover(sim: FrankySim, arm: Fra
         arm.activate()
 
     sim.restart()
-    assert arm.poll_reconnect(t + 100.0) is True, arm.diagnostics()["last_reconnect_error"]
+    # the restored link must answer for LINK_SETTLE_S before the background reconnection uses it
+    assert arm.poll_reconnect(t + 100.0) is False
+    assert arm.poll_reconnect(t + 100.0 + LINK_SETTLE_S / 2) is False
+    time.sleep(1.0)  # franky-sim serves one connection at a time: let it drop the probes
+    ok = arm.poll_reconnect(t + 100.0 + LINK_SETTLE_S + 0.1)
+    assert ok is True, arm.diagnostics()["last_reconnect_error"]
     assert arm.diagnostics()["fault"] == "error"  # link back, motion still needs recover
     assert arm.read(st) is HalStatus.ERROR and st.robot_mode == "Idle"
     assert st.t > t_before  # the new connection's clock is rebased, never back
