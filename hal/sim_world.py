@@ -118,7 +118,7 @@ class SimWorld:
             dq[i] = s[1]
             tau[i] = s[3]
 
-    def command_velocity(self, dq: Sequence[float], max_force: Sequence[float]) -> None:
+    def command_velocity(self, dq: Sequence[float] | FloatArray, max_force: Sequence[float]) -> None:
         """Velocity motors on every controlled joint, torque-limited by ``max_force`` (N·m)."""
         pb.setJointMotorControlArray(
             self.robot,

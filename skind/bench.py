@@ -110,8 +110,8 @@ def _run(
     t0 = daemon.t
     goal = Goal(
         id=f"bench-{sc.name}",
-        position=tuple(sc.goal.position),
-        orientation=None if sc.goal.orientation is None else tuple(sc.goal.orientation),
+        position=sc.goal.position,
+        orientation=sc.goal.orientation,
         max_speed=cfg.controller.ik.default_speed,
     )
     try:

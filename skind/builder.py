@@ -12,12 +12,15 @@ from typing import Any
 from hal.interface import ArmBackend, RobotSpec
 from hal.registry import backend_class
 from skind.config import SkindConfig
+from skind.errors import ConfigError
 from skind.control.base import Controller, ControlStatus
 from skind.control.body import BodyModel
 from skind.control.factory import make_controller
 from skind.control.task import TaskRef
 from skind.kinematics import Kinematics, resolve_urdf
 from skind.limiter import Limiter
+from skind.localization import SkinPerception
+from skind.skin_layout import ResolvedLayout, make_emulator, resolve_layout
 from skind.tracking import GoalTracker
 from skind.types import ObstacleCloud
 
@@ -59,7 +62,8 @@ def make_arm(cfg: SkindConfig) -> ArmBackend:
             cutoff_frequency=fr.cutoff_frequency,
         )
     if name == "replay":
-        return cls(spec, path=cfg.hal.replay.path)  # type: ignore[call-arg]
+        channels = [b.channel for b in cfg.skin.buses]
+        return cls(spec, path=cfg.hal.replay.path, channels=channels)  # type: ignore[call-arg]
     return cls(spec)
 
 
@@ -76,11 +80,14 @@ class Components:
     limiter: Limiter
     cloud: ObstacleCloud
     body: BodyModel
+    layout: ResolvedLayout | None = None
     perception: Any = None
     emulator: Any = None
     telemetry: Any = None
     recorder: Any = None
     extras: list[Any] = field(default_factory=list)
+    #: the kinematic-only world of a ``kinematic`` skin emulator (joints set each cycle)
+    kinematic_world: Any = None
     _closed: bool = False
 
     def close(self) -> None:
@@ -103,6 +110,15 @@ def build_components(cfg: SkindConfig, recorder: Any = None) -> Components:
     limiter = Limiter(lim.dq_max, lim.ddq_max, lim.dddq_max, cfg.loop.period)
     cc = cfg.controller
     body = BodyModel(kin, r.body)
+    links = [f.name for f in kin.model.frames]
+    layout = resolve_layout(cfg.skin, links=links)
+    cloud = ObstacleCloud(capacity=max(512, layout.n_sensors))
+    margin = r.body.self_filter_margin
+
+    def self_filter(points: Any) -> Any:
+        return body.points_inside(points, margin)
+
+    perception = SkinPerception.from_layout(layout, kin, cloud, self_filter=self_filter)
     controller = make_controller(
         cc.kind, kin, lim, cc.ik, cfg.loop.period, qp=cc.qp, flacco=cc.flacco, body=body,
         box=cc.box,
@@ -116,8 +132,46 @@ def build_components(cfg: SkindConfig, recorder: Any = None) -> Components:
         task=TaskRef(),
         tracker=GoalTracker(cfg.controller.ik, cfg.controller.goal),
         limiter=limiter,
-        cloud=ObstacleCloud(capacity=512),
+        cloud=cloud,
         body=body,
+        layout=layout,
+        perception=perception,
         recorder=recorder,
     )
     return comps
+
+
+def emulator_mode(cfg: SkindConfig) -> str:
+    """``world``, ``kinematic`` or ``off``: who produces skin frames (see HalConfig)."""
+    mode = cfg.hal.skin_emulator
+    if mode == "auto":
+        return "world" if cfg.hal.backend == "pybullet" else "off"
+    return mode
+
+
+def attach_emulator(comps: Components, cfg: SkindConfig) -> None:
+    """Create the emulated skin once the arm is configured (the pybullet world exists then).
+
+    ``world`` ray-casts in the arm backend's own world; ``kinematic`` builds a kinematic-only
+    world whose joints follow the measured state every cycle.
+    """
+    mode = emulator_mode(cfg)
+    if mode == "off" or comps.layout is None:
+        return
+    if mode == "world":
+        world = getattr(comps.arm, "world", None)
+        if world is None:
+            raise ConfigError(
+                None, "hal.skin_emulator",
+                f"'world' needs a backend with a simulated world; {comps.arm.name!r} has none "
+                "(use 'kinematic')",
+            )
+        comps.emulator = make_emulator(comps.layout, world, cfg.skin)
+        return
+    from hal.sim_world import SimWorld
+
+    spec = comps.arm.robot
+    kworld = SimWorld(spec.urdf, spec.joints, spec.q_home, time_step=spec.period, kinematic=True)
+    comps.extras.append(kworld)
+    comps.kinematic_world = kworld
+    comps.emulator = make_emulator(comps.layout, kworld, cfg.skin)

@@ -17,6 +17,7 @@ from pydantic import Field, ValidationError, model_validator
 from skind.configbase import Model, PositiveFloat, Vec3, Vec7, format_loc
 from skind.control.params import BodyConfig, FlaccoConfig, JointBoxConfig, QpConfig
 from skind.errors import ConfigError
+from skind.skin_layout import SkinConfig
 
 #: Panda joint limits, seed tables 3.2 (position, velocity, acceleration) plus Franka's jerk limits.
 PANDA_Q_MIN: Vec7 = (-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973)
@@ -136,6 +137,12 @@ class HalConfig(Model):
     """Which arm backend to run and its settings."""
 
     backend: str = "pybullet"
+    #: who produces skin frames in this configuration: ``world`` = the emulated skin ray-casts
+    #: in the pybullet backend's own world; ``kinematic`` = it ray-casts in a kinematic-only
+    #: world that follows the measured joints (a real or remote arm without real skin);
+    #: ``off`` = real skin units on the configured buses; ``auto`` = ``world`` for pybullet,
+    #: else ``off``.
+    skin_emulator: Literal["auto", "world", "kinematic", "off"] = "auto"
     pybullet: PybulletConfig = PybulletConfig()
     franka: FrankaConfig = FrankaConfig()
     replay: ReplayConfig = ReplayConfig()
@@ -228,6 +235,7 @@ class SkindConfig(Model):
     controller: ControllerConfig = ControllerConfig()
     workspace: Workspace = Workspace()
     zenoh: ZenohConfig = ZenohConfig()
+    skin: SkinConfig = SkinConfig()
 
     @model_validator(mode="after")
     def _check(self) -> SkindConfig:

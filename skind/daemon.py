@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from hal.interface import ArmBackend, ClockKind, HalStatus, JointState, Lifecycle
-from skind.builder import Components, build_components
+from skind.builder import Components, attach_emulator, build_components
 from skind.config import SkindConfig
 from skind.errors import GoalError, SkindError
 from skind.goals import Goal
@@ -110,6 +110,7 @@ class Daemon:
         self._reached_since: float | None = None
         self._state_every = max(1, round(cfg.loop.rate_hz / cfg.zenoh.state_rate_hz))
         self._last_watchdog = 0.0
+        self._points_t = -math.inf
         self.t = 0.0
         self.started = False
         self.closed = False
@@ -190,8 +191,12 @@ class Daemon:
     def start(self) -> None:
         """Configure and activate the arm, open telemetry, start the status thread."""
         arm = self.arm
+        if self.c.perception is not None:
+            self.c.perception.open()  # a virtual bus delivers only to buses open when sent
         if arm.lifecycle is Lifecycle.UNCONFIGURED:
             arm.configure()
+        if self.c.emulator is None:
+            attach_emulator(self.c, self.cfg)
         if arm.read(self.state) is not HalStatus.OK:
             raise SkindError(f"{arm.name}: first read failed: {arm.last_error}")
         arm.activate()
@@ -271,12 +276,15 @@ class Daemon:
         self.stats.record(time.perf_counter() - t0, late)
         arm.advance()
         if c.emulator is not None:
+            if c.kinematic_world is not None:
+                c.kinematic_world.set_joints(st.q, st.dq)
             c.emulator.tick(arm_time(arm, st))
         if c.recorder is not None:
             c.recorder.record_joints(st.t, st.q, st.dq)
         self.cycles += 1
         if self.cycles % self._state_every == 0:
             self._offer_state()
+            self._offer_points()
 
     # -- pieces of a cycle --------------------------------------------------------------------
     def _take_commands(self) -> None:
@@ -418,6 +426,15 @@ class Daemon:
             stop_cause=self.stop_cause if self._mode in (Mode.STOPPING, Mode.STOPPED) else None,
         )
 
+    def _offer_points(self) -> None:
+        """Publish the cloud when new skin data was localized since the last publication."""
+        tel = self.c.telemetry
+        cloud = self.c.cloud
+        if tel is None or self.c.perception is None or cloud.t <= self._points_t:
+            return
+        self._points_t = cloud.t
+        tel.offer_points(cloud.t, cloud.valid_points, cloud.sensor_ids[: cloud.n])
+
     def _watchdog(self) -> None:
         interval = self.notifier.watchdog_interval
         if interval is None:
@@ -491,7 +508,7 @@ def run_daemon(
 
     components = build_components(cfg, recorder=recorder)
     daemon = Daemon(cfg, components)
-    previous: dict[int, Any] = {}
+    previous: dict[signal.Signals, Any] = {}
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:
         daemon.request_stop()

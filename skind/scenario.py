@@ -90,7 +90,9 @@ class ScenarioObstacle(_Strict):
             if t <= b[0]:
                 span = b[0] - a[0]
                 s = 0.0 if span <= 0.0 else (t - a[0]) / span
-                return np.array(a[1:]) + s * (np.array(b[1:]) - np.array(a[1:]))
+                pa, pb = np.array(a[1:]), np.array(b[1:])
+                out: FloatArray = pa + s * (pb - pa)
+                return out
         return np.array(rows[-1][1:])
 
     @property

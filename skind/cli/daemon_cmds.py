@@ -81,13 +81,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
                     result["sent"] += 1
                     print(f"demo: sent goal {goal} -> {reply}", flush=True)
                     gid = reply.get("id")
+
+                    def done(s: dict[str, Any], gid: Any = gid) -> bool:
+                        return s.get("goal_id") == gid and s.get("mode") in (
+                            "reached", "stopped", "fault"
+                        )
+
                     state = wait_for_state(
-                        session,
-                        cfg.zenoh.prefix,
-                        cfg.robot.name,
-                        lambda s, gid=gid: s.get("goal_id") == gid
-                        and s.get("mode") in ("reached", "stopped", "fault"),
-                        timeout=15.0,
+                        session, cfg.zenoh.prefix, cfg.robot.name, done, timeout=15.0
                     )
                     mode = None if state is None else state.get("mode")
                     print(f"demo: goal {goal} ended in mode {mode}", flush=True)

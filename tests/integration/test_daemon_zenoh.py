@@ -26,6 +26,10 @@ def running(endpoint: str) -> Iterator[tuple[Daemon, zenoh.Session]]:
     th.start()
     session = open_client_session(endpoint)
     try:
+        # goals are refused until every skin sensor has reported once
+        fresh = wait_for_state(session, "skind", "panda", lambda s: s["stale_sensors"] == 0,
+                               timeout=20)
+        assert fresh is not None
         yield daemon, session
     finally:
         session.close()

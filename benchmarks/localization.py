@@ -1,0 +1,138 @@
+"""Skin perception benchmark: localization of 162 sensors per cycle, and the emulated skin's cost.
+
+    PYTHONPATH=. python benchmarks/localization.py [--cycles N] [--gc]
+
+In a lockstep 1 kHz simulation (pybullet world, the default 162-sensor layout, a sphere near the
+arm, joints 1 and 4 swinging), each cycle runs what the daemon runs for the skin, and each stage
+is timed separately with ``perf_counter``:
+
+* ``localize``: :meth:`Localizer.update` alone: 162 sensor poses in one batched pass, states,
+  points, floor filter, cloud fill.
+* ``perception``: ``SkinSource.poll`` (drain both virtual buses, decode) + ``localize``: the
+  skin's share of the control cycle.
+* ``emulator``: :meth:`SkinEmulator.tick` (ray casts of the due units, frames encoded and sent
+  on two virtual buses with one listener each, or two with ``--recorder``), which the daemon
+  runs after the cycle's compute time.
+* ``skin loop``: ``kin.update`` + ``perception`` + ``emulator``: a loop with the emulated skin
+  and no controller.
+
+As in the daemon's loop thread (skind.rt with the default RealtimeConfig), the GC is frozen and
+disabled during the timed cycles (``--gc`` keeps it on) and Python's thread switch interval is
+0.1 ms (it matters with ``--recorder``, whose notifier threads write the logs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import sys
+import tempfile
+import time
+import uuid
+
+import numpy as np
+
+from hal.sim_world import SimWorld
+from hal.skin_emulator import SkinEmulator, open_emulator_buses
+from skind.config import PANDA_Q_READY
+from skind.kinematics import Kinematics, resolve_urdf
+from skind.localization import SkinPerception
+from skind.recording import Recorder
+from skind.skin_layout import SkinConfig, emulated_units, resolve_layout, source_buses
+from skind.types import ObstacleCloud
+
+URDF = "pybullet_data:franka_panda/panda.urdf"
+JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+
+
+def _pct(xs: list[float]) -> str:
+    a = np.array(xs) * 1e6
+    p50, p99 = np.percentile(a, [50, 99])
+    return f"p50 {p50:7.1f} us  p99 {p99:7.1f} us  max {a.max():7.1f} us"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--cycles", type=int, default=10000)
+    ap.add_argument("--gc", action="store_true", help="leave the garbage collector on")
+    ap.add_argument("--recorder", action="store_true", help="attach a session recorder")
+    args = ap.parse_args()
+
+    tag = uuid.uuid4().hex[:8]
+    base = SkinConfig()
+    cfg = base.model_copy(update={"buses": tuple(
+        b.model_copy(update={"channel": f"bench-{b.channel}-{tag}"}) for b in base.buses)})
+    layout = resolve_layout(cfg)
+    q0 = np.array(PANDA_Q_READY)
+    world = SimWorld(resolve_urdf(URDF), JOINTS, q0.tolist(), kinematic=True)
+    world.add_sphere(0.12, (0.0, 0.40, 0.60))
+    kin = Kinematics(URDF, JOINTS)
+    cloud = ObstacleCloud(256)
+    perception = SkinPerception.from_layout(layout, kin, cloud)
+    perception.open()
+    tmp = tempfile.TemporaryDirectory()
+    recorder = (
+        Recorder(f"{tmp.name}/session", source_buses(layout), JOINTS) if args.recorder else None
+    )
+    emu = SkinEmulator(world, emulated_units(layout, world.link_index),
+                       open_emulator_buses([b.channel for b in layout.buses]), owns_buses=True)
+    loc = perception.localizer
+    src = perception.source
+    a = np.array([0.25, 0, 0, 0.2, 0, 0, 0])
+    w = 2 * np.pi * np.array([0.6, 0, 0, 0.4, 0, 0, 0])
+    t_loc: list[float] = []
+    t_per: list[float] = []
+    t_emu: list[float] = []
+    t_loop: list[float] = []
+    pc = time.perf_counter
+    warm = 200
+    sys.setswitchinterval(1e-4)
+    try:
+        gc.collect()
+        gc.freeze()
+        if not args.gc:
+            gc.disable()
+        for k in range(warm + args.cycles):
+            t = k * 0.001
+            q = q0 + a * np.sin(w * t)
+            world.set_joints(q.tolist())
+            c0 = pc()
+            kin.update(q)
+            c1 = pc()
+            src.poll(t)
+            c2 = pc()
+            loc.update(kin, src.raw_mm, src.t_rx, t, cloud)
+            c3 = pc()
+            emu.tick(t + 0.001)
+            c4 = pc()
+            if recorder is not None:
+                recorder.record_joints(t, q, q)
+            if k >= warm:
+                t_loc.append(c3 - c2)
+                t_per.append(c3 - c1)
+                t_emu.append(c4 - c3)
+                t_loop.append(c4 - c0)
+    finally:
+        gc.enable()
+        emu.close()
+        if recorder is not None:
+            recorder.close()
+        perception.close()
+        world.close()
+        tmp.cleanup()
+    s = emu.stats
+    print(f"skin benchmark: {layout.n_sensors} sensors, {len(layout.units)} units, "
+          f"{args.cycles} cycles at 1 kHz (sim time), gc {'on' if args.gc else 'off'}, "
+          f"recorder {'on' if recorder is not None else 'off'}")
+    print(f"  localize   (162 sensors) {_pct(t_loc)}")
+    print(f"  perception (poll+locate) {_pct(t_per)}")
+    print(f"  emulator tick            {_pct(t_emu)}   "
+          f"({s.frames / (args.cycles + warm):.2f} frames, "
+          f"{s.rays / (args.cycles + warm):.1f} rays per tick)")
+    print(f"  skin loop (kin+perc+emu) {_pct(t_loop)}")
+    print(f"  last cycle: {cloud.n} points, {loc.n_unknown} unknown sensors, "
+          f"counters {src.counters().as_dict()}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,612 @@
+"""The emulated skin: a firmware stand-in that ray-casts in a pybullet world and speaks CAN.
+
+Each cycle, :meth:`SkinEmulator.tick` (called after the world's joints are current) sends what
+real skin units would have sent by then:
+
+* **PROX**: every unit measures all its sensors at its PROX rate (50 Hz nominal) and sends one
+  frame per bank of 3. Units start at staggered phases (unit k of N at ``k/N`` of its period) so
+  that, as on a real bus, their frames spread over the loop's cycles instead of bursting. Only
+  the sensors of the units due this tick are ray-cast, in one ``rayTestBatch``.
+* A sensor's reading: the first hit along its beam up to ``max_range`` (any body, the robot's
+  own included, as a real sensor would), plus seeded Gaussian noise, quantised to its
+  resolution and clamped to ``[min_range, max_range]``, sent in mm; ``0xFFFF`` when nothing is
+  within range, ``0xFFFE`` for a stuck (faulted) sensor and for unused slots.
+* **ACCEL/GYRO** at the IMU rate while ``imu_streaming``: the specific force and angular rate in
+  the unit frame, ``a = Rᵀ(p̈ − g)`` with ``g = (0, 0, −9.81)`` (a unit at rest reads +9.81 m/s²
+  "up"; gravity, tangential and centripetal terms all come out of p̈) and ``ω = Rᵀ ω_world``,
+  from central finite differences of the unit frame's last three poses, sampled one IMU period
+  apart (so they do not depend on the world's joint velocities being set). A sample sent at t
+  describes the unit at t − 1/imu_rate (10 ms).
+* **STATUS** at 10 Hz: state ok, sensor count, firmware version, fault flags (bit 0: a stuck
+  sensor).
+
+Frames carry the protocol's counters (one per identifier and bank) and CRC. Their
+``timestamp`` is the ``t`` given to :meth:`tick`; a python-can ``virtual`` bus keeps it only
+if it was opened with ``preserve_timestamps=True`` (see :func:`open_emulator_buses`), which is
+what makes recorded frames and recorded joint states share one clock.
+
+Pybullet's link frames: ``getLinkState`` index 4/5 (``worldLinkFramePosition/Orientation``) are
+the URDF link frames, the ones pinocchio places; index 0/1 are the inertial (centre of mass)
+frames and differ wherever the URDF has an inertial origin, which the Panda's links all do.
+
+Fault knobs for tests, mutable at run time: ``drop_rate`` (a frame never reaches the bus; its
+counter still advanced, so the receiver counts it lost), ``corrupt_rate`` (one bit flipped after
+the CRC), ``stuck_sensors`` (global sensor indices sending ``0xFFFE``), ``silent_units`` (unit
+indices sending nothing), ``quiet_buses`` (bus indices on which nothing is sent).
+
+This module imports drivers and pybullet, never skind: all inputs are plain arrays.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+import pybullet as pb
+from numpy.typing import NDArray
+
+from drivers.skin_can.codec import DIST_FAULT, DIST_FREE, FrameType, UnitState
+from drivers.skin_can.crc import CRC8_TABLE, id_prefix_register
+from hal.sim_world import SimWorld
+
+__all__ = ["EmulatedUnit", "EmulatorStats", "SkinEmulator", "open_emulator_buses"]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+GRAVITY = np.array([0.0, 0.0, -9.81])
+_PROX = struct.Struct("<HHHB")
+_IMU = struct.Struct("<hhhB")
+_STATUS = struct.Struct("<BBHHB")
+_I16 = 0x7FFF
+
+
+@dataclass(frozen=True)
+class EmulatedUnit:
+    """One emulated skin unit, in plain types.
+
+    Attributes:
+        unit_id: id on its bus (0..127).
+        bus: index into the emulator's bus list.
+        link_index: pybullet link index of the link it is mounted on (-1: the base).
+        mount: (4, 4) transform link <- unit frame (the IMU's frame).
+        sensor_mounts: (n, 4, 4) transforms link <- sensor frame.
+        sensor_axis: (n, 3) beam direction in each sensor frame (unit vectors).
+        min_range, max_range, resolution, noise_sigma: (n,) sensor parameters (m).
+        first_index: global index of sensor 0 (the index the fault knobs use).
+        prox_rate_hz: PROX rate per bank (Hz).
+
+    """
+
+    unit_id: int
+    bus: int
+    link_index: int
+    mount: FloatArray
+    sensor_mounts: FloatArray
+    sensor_axis: FloatArray
+    min_range: FloatArray
+    max_range: FloatArray
+    resolution: FloatArray
+    noise_sigma: FloatArray
+    first_index: int
+    prox_rate_hz: float = 50.0
+
+    @property
+    def n_sensors(self) -> int:
+        """Number of proximity sensors."""
+        return int(self.sensor_mounts.shape[0])
+
+
+@dataclass
+class EmulatorStats:
+    """What the emulator did (to compare with a receiver's counters in tests).
+
+    Attributes:
+        sent: frames handed to a bus, by type name.
+        dropped: frames the drop knob swallowed (their counters advanced).
+        corrupted: frames sent with a flipped bit.
+        send_errors: exceptions from ``bus.send`` (the frame counts as dropped).
+        rays: rays cast.
+
+    """
+
+    sent: dict[str, int] = field(
+        default_factory=lambda: {"PROX": 0, "ACCEL": 0, "GYRO": 0, "STATUS": 0}
+    )
+    dropped: int = 0
+    corrupted: int = 0
+    send_errors: int = 0
+    rays: int = 0
+
+    @property
+    def frames(self) -> int:
+        """Frames that reached a bus (sent, corrupted ones included)."""
+        return sum(self.sent.values())
+
+
+class _Frame(can.Message):
+    """A reusable outgoing frame whose deep copy is cheap.
+
+    python-can's virtual bus deep-copies every sent message once per listener, and
+    ``Message.__deepcopy__`` re-runs the validating constructor (about 12 µs). This subclass
+    returns an equivalent plain :class:`can.Message` built slot by slot (about 1 µs).
+    """
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, Any] | None) -> can.Message:
+        m: can.Message = can.Message.__new__(can.Message)
+        m.timestamp = self.timestamp
+        m.arbitration_id = self.arbitration_id
+        m.is_extended_id = False
+        m.is_remote_frame = False
+        m.is_error_frame = False
+        m.channel = self.channel
+        m.dlc = 8
+        m.data = bytearray(self.data)
+        m.is_fd = False
+        m.is_rx = self.is_rx
+        m.bitrate_switch = False
+        m.error_state_indicator = False
+        return m
+
+
+def _frame(arbitration_id: int) -> _Frame:
+    return _Frame(
+        arbitration_id=arbitration_id, is_extended_id=False, dlc=8, data=bytearray(8)
+    )
+
+
+def open_emulator_buses(
+    channels: Sequence[str], interface: str = "virtual", **kwargs: Any
+) -> list[can.BusABC]:
+    """Open one sending bus per channel; ``virtual`` buses keep the emulator's timestamps.
+
+    Args:
+        channels: python-can channels, one per skin bus, in the emulator's bus order.
+        interface: python-can interface.
+        **kwargs: passed to ``can.Bus``.
+
+    Returns:
+        The open buses (the caller shuts them down, or passes ``owns_buses=True``).
+
+    """
+    extra = dict(kwargs)
+    if interface == "virtual":
+        extra.setdefault("preserve_timestamps", True)
+    out: list[can.BusABC] = []
+    try:
+        for ch in channels:
+            out.append(can.Bus(channel=ch, interface=interface, **extra))
+    except Exception:
+        for b in out:
+            b.shutdown()
+        raise
+    return out
+
+
+def _rotation_vector(R: FloatArray) -> FloatArray:
+    """Axis-angle vector (rad) of a rotation matrix (the SO(3) log)."""
+    c = (np.trace(R) - 1.0) / 2.0
+    angle = math.acos(max(-1.0, min(1.0, float(c))))
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s = math.sin(angle)
+    if s < 1e-9:
+        return 0.5 * v  # small angle: log(R) ~ (R - Rᵀ)/2
+    return (angle / (2.0 * s)) * v
+
+
+class SkinEmulator:
+    """Emulated skin units in a :class:`SimWorld`, sending on open python-can buses.
+
+    Args:
+        world: the pybullet world (its joints must be current whenever :meth:`tick` runs).
+        units: the units; global sensor indices are ``first_index + slot``.
+        buses: one open bus per bus index used by ``units``.
+        imu_rate_hz: ACCEL and GYRO rate while streaming (Hz).
+        imu_streaming: start with IMU streaming on (mutable attribute).
+        status_rate_hz: STATUS rate (Hz).
+        seed: seed of the noise and of the fault knobs (two independent streams).
+        drop_rate: probability that a frame is lost (mutable attribute).
+        corrupt_rate: probability that a frame gets one flipped bit (mutable attribute).
+        firmware_version: STATUS bytes 2-3.
+        owns_buses: :meth:`close` shuts the buses down.
+
+    """
+
+    def __init__(
+        self,
+        world: SimWorld,
+        units: Sequence[EmulatedUnit],
+        buses: Sequence[can.BusABC],
+        imu_rate_hz: float = 100.0,
+        imu_streaming: bool = False,
+        status_rate_hz: float = 10.0,
+        seed: int = 0,
+        drop_rate: float = 0.0,
+        corrupt_rate: float = 0.0,
+        firmware_version: int = 0x0100,
+        owns_buses: bool = False,
+    ) -> None:
+        self.world = world
+        self.units = tuple(units)
+        self.buses = list(buses)
+        self.owns_buses = owns_buses
+        self.imu_streaming = imu_streaming
+        self.drop_rate = float(drop_rate)
+        self.corrupt_rate = float(corrupt_rate)
+        self.stuck_sensors: set[int] = set()
+        self.silent_units: set[int] = set()
+        self.quiet_buses: set[int] = set()
+        self.stats = EmulatorStats()
+        self.firmware_version = int(firmware_version)
+        self._noise_rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
+        self._fault_rng = np.random.default_rng(np.random.SeedSequence([seed, 2]))
+        self._closed = False
+        nu = len(self.units)
+        for u in self.units:
+            if not 0 <= u.bus < len(self.buses):
+                raise ValueError(f"unit {u.unit_id}: bus index {u.bus} has no open bus")
+            if not 1 <= u.n_sensors <= 48:
+                raise ValueError(f"unit {u.unit_id}: {u.n_sensors} sensors, expected 1..48")
+
+        # per-sensor geometry, concatenated unit by unit (row = local order, not global index)
+        links: list[int] = []
+        for u in self.units:
+            if u.link_index not in links:
+                links.append(u.link_index)
+        self._links = links
+        self._link_slot = np.array([links.index(u.link_index) for u in self.units], np.int64)
+        mounts = (
+            np.concatenate([u.sensor_mounts for u in self.units]) if nu else np.zeros((0, 4, 4))
+        )
+        axes = np.concatenate([u.sensor_axis for u in self.units]) if nu else np.zeros((0, 3))
+        self._p_local = mounts[:, :3, 3].copy()
+        self._a_local = np.einsum("nij,nj->ni", mounts[:, :3, :3], axes)
+        self._row_link = np.concatenate(
+            [np.full(u.n_sensors, self._link_slot[k]) for k, u in enumerate(self.units)]
+        ) if nu else np.zeros(0, np.int64)
+        self._unit_mount = np.array([u.mount for u in self.units]).reshape(nu, 4, 4)
+        # per unit, for the hot path: sensor origins and beams in the link frame, ranges and
+        # noise as plain lists
+        self._u_p = [np.ascontiguousarray(u.sensor_mounts[:, :3, 3]) for u in self.units]
+        self._u_a = [
+            np.einsum("nij,nj->ni", u.sensor_mounts[:, :3, :3], u.sensor_axis) for u in self.units
+        ]
+        self._u_max = [np.asarray(u.max_range, float)[:, None] for u in self.units]
+        self._u_par = [
+            (
+                [float(x) for x in u.max_range],
+                [float(x) for x in u.min_range],
+                [float(x) for x in u.resolution],
+                [float(x) for x in u.noise_sigma],
+            )
+            for u in self.units
+        ]
+
+        # schedules (s): next due time per unit; phases set at the first tick
+        self._prox_period = np.array([1.0 / u.prox_rate_hz for u in self.units])
+        self._imu_period = 1.0 / imu_rate_hz
+        self._status_period = 1.0 / status_rate_hz
+        self._next_prox = np.zeros(nu)
+        self._next_imu = np.zeros(nu)
+        self._next_status = np.zeros(nu)
+        self._min_prox = self._min_imu = self._min_status = 0.0
+        self._started = False
+
+        # frames and counters per stream
+        pid = int(FrameType.PROX) << 7
+        self._prox_frames = [
+            [_frame(pid | u.unit_id) for _ in range((u.n_sensors + 2) // 3)] for u in self.units
+        ]
+        self._prox_ctr = [[0] * ((u.n_sensors + 2) // 3) for u in self.units]
+        self._accel_frames = [_frame((int(FrameType.ACCEL) << 7) | u.unit_id) for u in self.units]
+        self._gyro_frames = [_frame((int(FrameType.GYRO) << 7) | u.unit_id) for u in self.units]
+        self._status_frames = [_frame((int(FrameType.STATUS) << 7) | u.unit_id) for u in self.units]
+        self._imu_ctr = [[0, 0] for _ in self.units]
+        self._status_ctr = [0] * nu
+        self._prefix = {
+            int(f.arbitration_id): id_prefix_register(int(f.arbitration_id))
+            for fl in (self._accel_frames, self._gyro_frames, self._status_frames)
+            for f in fl
+        }
+        for fl in self._prox_frames:
+            for f in fl:
+                self._prefix[int(f.arbitration_id)] = id_prefix_register(int(f.arbitration_id))
+
+        # scratch
+        self._link_R = np.zeros((len(links), 3, 3))
+        self._link_p = np.zeros((len(links), 3))
+        # IMU history per unit: the last three samples (t, unit origin, unit rotation), world
+        self._hist_n = np.zeros(nu, dtype=np.int64)
+        self._hist_t = np.zeros((nu, 3))
+        self._hist_p = np.zeros((nu, 3, 3))
+        self._hist_R = np.zeros((nu, 3, 3, 3))
+        self._last_t = -math.inf
+
+    # -- helpers -----------------------------------------------------------------------------
+    def unit_index(self, bus: int, unit_id: int) -> int:
+        """Index in :attr:`units` of ``unit_id`` on bus index ``bus``; KeyError if none."""
+        for k, u in enumerate(self.units):
+            if u.bus == bus and u.unit_id == unit_id:
+                return k
+        raise KeyError(f"no emulated unit {unit_id} on bus {bus}")
+
+    def _update_links(self) -> None:
+        """Fetch the world poses of every link that carries a unit (off the hot path)."""
+        cache: dict[int, tuple[FloatArray, FloatArray]] = {}
+        for s, lid in enumerate(self._links):
+            pos, R = self._link_pose(lid, cache)
+            self._link_p[s] = pos
+            self._link_R[s] = R
+
+    def sensor_poses(self) -> tuple[FloatArray, FloatArray]:
+        """World origins (n, 3) and beam directions (n, 3) of every sensor, in unit order.
+
+        For tests and tools (off the hot path); rows follow :attr:`units`, not global indices.
+        """
+        self._update_links()
+        R = self._link_R[self._row_link]
+        origins = np.einsum("nij,nj->ni", R, self._p_local) + self._link_p[self._row_link]
+        beams = np.einsum("nij,nj->ni", R, self._a_local)
+        return origins, beams
+
+    def unit_poses(self) -> tuple[FloatArray, FloatArray]:
+        """World positions (k, 3) and rotations (k, 3, 3) of every unit frame."""
+        self._update_links()
+        R = self._link_R[self._link_slot]
+        Ru = np.einsum("nij,njk->nik", R, self._unit_mount[:, :3, :3])
+        pu = np.einsum("nij,nj->ni", R, self._unit_mount[:, :3, 3]) + self._link_p[self._link_slot]
+        return pu, Ru
+
+    # -- the cycle ---------------------------------------------------------------------------
+    def tick(self, t: float) -> None:
+        """Send every frame due at time ``t`` (s; sim or loop time, increasing).
+
+        Call once per control cycle after the world's joints were set for this cycle.
+        """
+        if self._closed or not self.units:
+            return
+        if not self._started:
+            self._start(t)
+        if t <= self._last_t:
+            return
+        self._last_t = t
+        tt = t + 1e-9
+        if not self.imu_streaming and self._hist_n.any():
+            self._hist_n[:] = 0
+        if tt >= self._min_prox:
+            self._prox(t, np.flatnonzero(self._next_prox <= tt))
+            self._min_prox = float(self._next_prox.min())
+        if self.imu_streaming and tt >= self._min_imu:
+            self._imu(t, np.flatnonzero(self._next_imu <= tt))
+            self._min_imu = float(self._next_imu.min())
+        if tt >= self._min_status:
+            self._status(t, np.flatnonzero(self._next_status <= tt))
+            self._min_status = float(self._next_status.min())
+
+    def power_on(self, t: float) -> None:
+        """(Re)start every unit's schedule at ``t`` (s): each unit reports within one period.
+
+        Counters keep running (a receiver sees the restart as a stale stream, not a gap).
+        """
+        self._start(t)
+        self._hist_n[:] = 0
+        self._last_t = -math.inf
+
+    def _start(self, t: float) -> None:
+        nu = len(self.units)
+        phase = np.arange(nu) / max(nu, 1)
+        self._next_prox[:] = t + phase * self._prox_period
+        self._next_imu[:] = t + phase * self._imu_period
+        self._next_status[:] = t + phase * self._status_period
+        self._min_prox = float(self._next_prox.min())
+        self._min_imu = float(self._next_imu.min())
+        self._min_status = float(self._next_status.min())
+        self._started = True
+
+    @staticmethod
+    def _advance(next_due: FloatArray, due: IntArray, period: FloatArray | float, t: float) -> None:
+        per = period[due] if isinstance(period, np.ndarray) else period
+        nxt = next_due[due] + per
+        # a unit that fell more than a period behind (time jumped) resynchronises instead of
+        # bursting its backlog, as firmware on a free-running timer would
+        late = nxt <= t
+        if np.any(late):
+            nxt = np.where(late, t + per, nxt)
+        next_due[due] = nxt
+
+    def _link_pose(self, link_index: int, cache: dict[int, tuple[FloatArray, FloatArray]]
+                   ) -> tuple[FloatArray, FloatArray]:
+        """World position (3,) and rotation (3, 3) of a pybullet link frame (URDF frame)."""
+        got = cache.get(link_index)
+        if got is not None:
+            return got
+        w = self.world
+        if link_index < 0:
+            pos, orn = pb.getBasePositionAndOrientation(w.robot, physicsClientId=w.client)
+        else:
+            st = pb.getLinkState(
+                w.robot, link_index, computeForwardKinematics=1, physicsClientId=w.client
+            )
+            pos, orn = st[4], st[5]  # URDF link frame, not the inertial frame (0, 1)
+        R = np.array(pb.getMatrixFromQuaternion(orn, physicsClientId=w.client)).reshape(3, 3)
+        out = (np.array(pos), R)
+        cache[link_index] = out
+        return out
+
+    def _prox(self, t: float, due: IntArray) -> None:
+        self._advance(self._next_prox, due, self._prox_period, t)
+        active = [int(k) for k in due if self._unit_active(int(k))]
+        if not active:
+            return
+        cache: dict[int, tuple[FloatArray, FloatArray]] = {}
+        starts: list[FloatArray] = []
+        stops: list[FloatArray] = []
+        for k in active:
+            pos, R = self._link_pose(self.units[k].link_index, cache)
+            o = self._u_p[k] @ R.T
+            o += pos
+            starts.append(o)
+            e = self._u_a[k] @ R.T
+            e *= self._u_max[k]
+            e += o
+            stops.append(e)
+        origins = starts[0] if len(starts) == 1 else np.concatenate(starts)
+        ends = stops[0] if len(stops) == 1 else np.concatenate(stops)
+        w = self.world
+        hits = pb.rayTestBatch(origins.tolist(), ends.tolist(), physicsClientId=w.client)
+        n_rays = len(hits)
+        self.stats.rays += n_rays
+        noise = self._noise_rng.standard_normal(n_rays).tolist()
+        stuck = self.stuck_sensors
+        i = 0
+        for k in active:
+            u = self.units[k]
+            mx, mn, res, sig = self._u_par[k]
+            codes: list[int] = []
+            for s in range(u.n_sensors):
+                h = hits[i]
+                if stuck and (u.first_index + s) in stuck:
+                    codes.append(DIST_FAULT)
+                elif h[0] < 0:
+                    codes.append(DIST_FREE)
+                else:
+                    d = h[2] * mx[s] + sig[s] * noise[i]
+                    d = round(d / res[s]) * res[s]
+                    d = mn[s] if d < mn[s] else (mx[s] if d > mx[s] else d)
+                    codes.append(round(d * 1000.0))
+                i += 1
+            self._send_unit_prox(t, k, codes)
+
+    def _unit_active(self, k: int) -> bool:
+        return k not in self.silent_units and self.units[k].bus not in self.quiet_buses
+
+    def _send_unit_prox(self, t: float, k: int, codes: list[int]) -> None:
+        u = self.units[k]
+        frames = self._prox_frames[k]
+        ctrs = self._prox_ctr[k]
+        n = u.n_sensors
+        for bank, f in enumerate(frames):
+            i = 3 * bank
+            d0 = codes[i]
+            d1 = codes[i + 1] if i + 1 < n else DIST_FAULT
+            d2 = codes[i + 2] if i + 2 < n else DIST_FAULT
+            ctr = ctrs[bank]
+            ctrs[bank] = (ctr + 1) & 0xF
+            _PROX.pack_into(f.data, 0, d0, d1, d2, (bank << 4) | ctr)
+            self._send(u.bus, f, t, "PROX")
+
+    def _imu(self, t: float, due: IntArray) -> None:
+        """ACCEL + GYRO of the due units, from each unit's last three poses (one IMU period apart).
+
+        pybullet returns link poses rounded to single precision (about 1e-8 m), so a second
+        difference over one 1 ms tick would carry about 0.04 m/s^2 of noise; over the IMU period
+        (10 ms) it is below the 1e-3 m/s^2 LSB. The estimate is central, so a sample sent at t
+        describes the unit at t - 1/imu_rate (a 10 ms lag, like an IMU's output filter).
+        """
+        self._advance(self._next_imu, due, self._imu_period, t)
+        cache: dict[int, tuple[FloatArray, FloatArray]] = {}
+        for kk in due:
+            k = int(kk)
+            if not self._unit_active(k):
+                self._hist_n[k] = 0
+                continue
+            u = self.units[k]
+            pos, R_link = self._link_pose(u.link_index, cache)
+            M = self._unit_mount[k]
+            n = int(self._hist_n[k])
+            if n and t - self._hist_t[k, n - 1] > 1.5 * self._imu_period:
+                n = 0  # a gap (silent, time jump): the history no longer describes the motion
+            if n == 3:
+                self._hist_t[k, :2] = self._hist_t[k, 1:]
+                self._hist_p[k, :2] = self._hist_p[k, 1:]
+                self._hist_R[k, :2] = self._hist_R[k, 1:]
+                n = 2
+            self._hist_t[k, n] = t
+            self._hist_p[k, n] = R_link @ M[:3, 3] + pos
+            self._hist_R[k, n] = R_link @ M[:3, :3]
+            self._hist_n[k] = n + 1
+            if n + 1 < 3:
+                continue  # not enough history yet
+            t0, t1, t2 = self._hist_t[k]
+            p0, p1, p2 = self._hist_p[k]
+            R0, R1, R2 = self._hist_R[k]
+            h1, h2 = t1 - t0, t2 - t1
+            acc = 2.0 * ((p2 - p1) / h2 - (p1 - p0) / h1) / (h1 + h2)
+            omega = _rotation_vector(R2 @ R0.T) / (t2 - t0)
+            f_unit = R1.T @ (acc - GRAVITY)
+            w_unit = R1.T @ omega
+            c = self._imu_ctr[k]
+            fa = self._accel_frames[k]
+            _IMU.pack_into(fa.data, 0, *_int16(f_unit, 1e-3), c[0])
+            c[0] = (c[0] + 1) & 0xF
+            self._send(u.bus, fa, t, "ACCEL")
+            fg = self._gyro_frames[k]
+            _IMU.pack_into(fg.data, 0, *_int16(w_unit, 1e-3), c[1])
+            c[1] = (c[1] + 1) & 0xF
+            self._send(u.bus, fg, t, "GYRO")
+
+    def _status(self, t: float, due: IntArray) -> None:
+        self._advance(self._next_status, due, self._status_period, t)
+        for kk in due:
+            k = int(kk)
+            if not self._unit_active(k):
+                continue
+            u = self.units[k]
+            stuck = any(
+                (u.first_index + s) in self.stuck_sensors for s in range(u.n_sensors)
+            ) if self.stuck_sensors else False
+            f = self._status_frames[k]
+            ctr = self._status_ctr[k]
+            self._status_ctr[k] = (ctr + 1) & 0xF
+            _STATUS.pack_into(
+                f.data, 0, int(UnitState.OK), u.n_sensors, self.firmware_version,
+                1 if stuck else 0, ctr,
+            )
+            self._send(u.bus, f, t, "STATUS")
+
+    def _send(self, bus: int, f: _Frame, t: float, kind: str) -> None:
+        """Seal (CRC), apply the fault knobs and send one frame stamped ``t``."""
+        data = f.data
+        tab = CRC8_TABLE
+        r = self._prefix[f.arbitration_id]
+        for i in range(7):
+            r = tab[r ^ data[i]]
+        data[7] = r ^ 0xFF
+        if self.drop_rate > 0.0 and self._fault_rng.random() < self.drop_rate:
+            self.stats.dropped += 1
+            return
+        if self.corrupt_rate > 0.0 and self._fault_rng.random() < self.corrupt_rate:
+            bit = int(self._fault_rng.integers(64))
+            data[bit >> 3] ^= 1 << (bit & 7)
+            self.stats.corrupted += 1
+        f.timestamp = t
+        try:
+            self.buses[bus].send(f)
+        except Exception:  # a full or closed bus must not stop the loop
+            self.stats.send_errors += 1
+            return
+        self.stats.sent[kind] += 1
+
+    def close(self) -> None:
+        """Stop sending; shut the buses down if owned. Safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        if self.owns_buses:
+            for b in self.buses:
+                try:
+                    b.shutdown()
+                except Exception:  # closing must not raise
+                    pass
+
+
+def _int16(v: FloatArray, lsb: float) -> tuple[int, int, int]:
+    q = np.clip(np.rint(v / lsb), -0x8000, _I16).astype(np.int64)
+    return int(q[0]), int(q[1]), int(q[2])

@@ -1,0 +1,282 @@
+"""The ``replay`` backend on the committed recordings: ReplayArm + SkinSource + Localizer in
+lockstep reproduce, cycle by cycle, what the live run produced (tests/data/make_recordings.py)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hal.backends.replay import END_OF_RECORDING, ReplayArm, load_session
+from hal.errors import HardwareInitError
+from hal.interface import HalStatus, JointState, RobotSpec
+from hal.registry import backend_class
+from hal.sim_world import SimWorld
+from hal.skin_emulator import SkinEmulator, open_emulator_buses
+from skind.config import (
+    PANDA_DDDQ_MAX,
+    PANDA_DDQ_MAX,
+    PANDA_DQ_MAX,
+    PANDA_Q_MAX,
+    PANDA_Q_MIN,
+    PANDA_Q_READY,
+)
+from skind.kinematics import Kinematics, resolve_urdf
+from skind.localization import SkinPerception
+from skind.recording import Recorder
+from skind.skin_layout import SkinConfig, emulated_units, resolve_layout, source_buses
+from skind.types import ObstacleCloud
+
+from .conftest import JOINTS, URDF, unique_channels
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+ROOT = Path(__file__).resolve().parents[2]
+SPEC = RobotSpec(
+    name="panda", urdf=resolve_urdf(URDF), joints=JOINTS, q_min=PANDA_Q_MIN, q_max=PANDA_Q_MAX,
+    dq_max=PANDA_DQ_MAX, ddq_max=PANDA_DDQ_MAX, dddq_max=PANDA_DDDQ_MAX, q_home=PANDA_Q_READY,
+)
+
+
+@dataclass
+class Run:
+    t: np.ndarray
+    n_points: np.ndarray
+    n_unknown: np.ndarray
+    point_sum: np.ndarray
+    fresh_errors: list[float]
+    counters: dict[str, int]
+    unknown_sets: dict[int, list[int]]
+    arm: ReplayArm
+
+
+def replay(session: Path, tag: str, kin: Kinematics, sphere: tuple[np.ndarray, float] | None
+           ) -> Run:
+    """The daemon's cycle on a recording: read -> kin -> perception -> write -> advance."""
+    doc = load_session(session)
+    cfg = unique_channels(SkinConfig.model_validate(doc["skin"]), tag)
+    layout = resolve_layout(cfg)
+    cloud = ObstacleCloud(256)
+    perception = SkinPerception.from_layout(layout, kin, cloud)
+    arm = ReplayArm(SPEC, str(session), channels={b.name: b.channel for b in cfg.buses})
+    st = JointState.zeros(7)
+    ts: list[float] = []
+    n_points: list[int] = []
+    n_unknown: list[int] = []
+    sums: list[np.ndarray] = []
+    errors: list[float] = []
+    unknown_sets: dict[int, list[int]] = {}
+    perception.open()  # listening before the first frame is sent
+    try:
+        arm.configure()
+        arm.activate()
+        while (status := arm.read(st)) is HalStatus.OK:
+            kin.update(st.q)
+            perception.update(st.t, kin)
+            k = len(ts)
+            ts.append(st.t)
+            n_points.append(cloud.n)
+            n_unknown.append(perception.n_unknown)
+            sums.append(cloud.valid_points.sum(axis=0))
+            if perception.n_unknown:
+                unknown_sets[k] = list(np.flatnonzero(perception.localizer.unknown_mask))
+            if sphere is not None:
+                c, r = sphere
+                for i in range(cloud.n):
+                    if perception.source.t_rx[cloud.sensor_ids[i]] == st.t:
+                        errors.append(float(np.linalg.norm(cloud.points[i] - c) - r))
+            assert arm.write(np.zeros(7)) is HalStatus.OK
+            arm.advance()
+        assert status is HalStatus.DISCONNECTED
+        assert arm.last_error == END_OF_RECORDING
+        counters = perception.source.counters().as_dict()
+    finally:
+        arm.shutdown()
+        perception.close()
+    return Run(np.array(ts), np.array(n_points), np.array(n_unknown), np.array(sums), errors,
+               counters, unknown_sets, arm)
+
+
+def test_replay_reproduces_the_live_sphere_run(tag: str, kin: Kinematics) -> None:
+    session = DATA / "skin_sphere_silent"
+    doc = load_session(session)
+    sc = doc["scenario"]
+    c = np.array(sc["sphere"]["center"])
+    r = float(sc["sphere"]["radius"])
+    run = replay(session, tag, kin, (c, r))
+    exp = np.load(session / "expected.npz")
+    # lockstep: every recorded sample once, in order, and the same perception every cycle
+    assert len(run.t) == doc["joints"]["samples"] == 1000
+    np.testing.assert_allclose(run.t, np.arange(1000) * 0.001, atol=1e-12)
+    np.testing.assert_array_equal(run.n_points, exp["n_points"])
+    np.testing.assert_array_equal(run.n_unknown, exp["n_unknown"])
+    np.testing.assert_allclose(run.point_sum, exp["point_sum"], atol=1e-9)
+    assert run.counters == doc["expected"]["counters"]
+    assert run.counters["accepted"] == run.counters["frames"] > 2800
+    assert run.arm.commands_ignored == 1000
+    # the sphere: points on its surface within the sensor noise (2 mm), in the base frame
+    err = np.array(run.fresh_errors)
+    assert len(err) > 100
+    assert np.max(np.abs(err)) <= 5 * 0.002 + 0.001
+    assert run.n_points.max() >= 5
+    # unit 5 of skin0 went silent at 0.6 s: exactly its 6 sensors unknown 60 ms later
+    first, n = sc["silent_unit"]["sensors"]
+    unit_sensors = list(range(first, first + n))
+    k_all_fresh = int(np.argmax(run.n_unknown == 0))
+    assert k_all_fresh <= 25  # every sensor reported within the first PROX period (+ 1 cycle)
+    before = run.n_unknown[k_all_fresh:600]
+    assert np.all(before == 0)
+    after = range(round((0.6 + 0.060) / 0.001) + 1, 1000)
+    for k in after:
+        assert run.unknown_sets.get(k) == unit_sensors
+
+
+def test_replay_reproduces_faults_and_imu(tag: str, kin: Kinematics, tmp_path: Path) -> None:
+    session = DATA / "skin_faults_imu"
+    doc = load_session(session)
+    run = replay(session, tag, kin, None)
+    exp = np.load(session / "expected.npz")
+    np.testing.assert_array_equal(run.n_unknown, exp["n_unknown"])
+    np.testing.assert_array_equal(run.n_points, exp["n_points"])
+    assert run.counters == doc["expected"]["counters"]
+    emu = doc["expected"]["emulator"]
+    assert run.counters["crc"] == emu["corrupted"] > 0
+    assert run.counters["lost"] > 0
+    # skind replay on one bus's log decodes the same frames through the same driver
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    res = subprocess.run(
+        [sys.executable, "-m", "skind", "replay", str(session / "can_skin0.log"), "--bus", "skin0"],
+        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120, check=True,
+    )
+    out = json.loads(res.stdout)
+    assert out["counters"]["crc"] > 0 and out["units_seen"] == 13 and out["sensors_seen"] == 81
+    assert out["counters"]["frames"] == doc["buses"][0]["frames"]
+
+
+def test_replay_backend_is_registered_and_checks_its_input(tmp_path: Path) -> None:
+    assert backend_class("replay") is ReplayArm
+    arm = ReplayArm(SPEC, str(tmp_path / "nothing"))
+    with pytest.raises(HardwareInitError, match=r"session\.json"):
+        arm.configure()
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / "session.json").write_text('{"format": "other"}')
+    with pytest.raises(HardwareInitError, match="not a skind session"):
+        ReplayArm(SPEC, str(tmp_path / "s")).configure()
+
+
+def test_end_of_recording_is_disconnected_and_unrecoverable(tag: str) -> None:
+    doc = load_session(DATA / "skin_sphere_silent")
+    channels = {b["name"]: f"{b['channel']}-{tag}" for b in doc["buses"]}
+    arm = ReplayArm(SPEC, str(DATA / "skin_sphere_silent"), channels=channels)
+    st = JointState.zeros(7)
+    try:
+        arm.configure()
+        assert arm.recover() is None
+        arm.k = arm.n_samples - 1
+        assert arm.read(st) is HalStatus.OK
+        assert arm.read(st) is HalStatus.OK  # same sample again until advance()
+        arm.advance()
+        assert arm.read(st) is HalStatus.DISCONNECTED
+        assert arm.last_error == END_OF_RECORDING and arm.finished
+        assert arm.recover() == END_OF_RECORDING
+        assert st.t == pytest.approx(0.999)
+    finally:
+        arm.shutdown()
+
+
+def test_record_then_replay_round_trip(
+    tag: str, kin: Kinematics, world: SimWorld, skin_cfg: SkinConfig, tmp_path: Path
+) -> None:
+    """A session recorded live (the daemon's cycle order) replays to the same cycles."""
+    layout = resolve_layout(skin_cfg)
+    cloud = ObstacleCloud(256)
+    live = SkinPerception.from_layout(layout, kin, cloud)
+    live.open()
+    out = tmp_path / "session"
+    rec = Recorder(out, source_buses(layout), JOINTS, manifest={"note": "round trip"})
+    emu = SkinEmulator(world, emulated_units(layout, world.link_index),
+                       open_emulator_buses([b.channel for b in layout.buses]), owns_buses=True,
+                       seed=2)
+    world.add_sphere(0.12, (0.0, 0.40, 0.60))
+    q0 = np.array(PANDA_Q_READY)
+    live_counts: list[tuple[int, int]] = []
+    try:
+        for k in range(150):
+            t = round(k * 0.001, 9)
+            q = q0 + np.array([0.3 * t, 0, 0, 0, 0, 0, 0])
+            kin.update(q)
+            live.update(t, kin)
+            live_counts.append((cloud.n, live.n_unknown))
+            rec.record_joints(t, q, np.zeros(7))
+            t1 = round((k + 1) * 0.001, 9)
+            world.set_joints((q0 + np.array([0.3 * t1, 0, 0, 0, 0, 0, 0])).tolist())
+            emu.tick(t1)
+    finally:
+        emu.close()
+        rec.close()
+        rec.close()  # idempotent
+        live.close()
+    doc = load_session(out)
+    assert doc["note"] == "round trip" and doc["frame_clock"] == "loop"
+    assert doc["joints"]["samples"] == 150
+    assert sum(b["frames"] for b in doc["buses"]) == emu.stats.frames
+    with np.load(out / "joints.npz") as z:
+        assert z["q"].shape == (150, 7) and list(z["names"]) == list(JOINTS)
+    # replay on fresh channels
+    tag2 = tag + "r"
+    cfg2 = unique_channels(SkinConfig(), tag2)
+    perception = SkinPerception.from_layout(resolve_layout(cfg2), kin, cloud)
+    arm = ReplayArm(SPEC, str(out), channels={b.name: b.channel for b in cfg2.buses})
+    st = JointState.zeros(7)
+    replayed: list[tuple[int, int]] = []
+    perception.open()
+    try:
+        arm.configure()
+        while arm.read(st) is HalStatus.OK:
+            kin.update(st.q)
+            perception.update(st.t, kin)
+            replayed.append((cloud.n, perception.n_unknown))
+            arm.write(np.zeros(7))
+            arm.advance()
+    finally:
+        arm.shutdown()
+        perception.close()
+    assert replayed == live_counts
+    assert any(n for n, _ in live_counts)
+
+
+def test_record_command_builds_the_recorder_for_the_daemon(
+    tmp_path: Path, tag: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``skind record`` hands run_daemon a Recorder on every skin bus and closes it after."""
+    import skind.daemon
+    from skind.cli import main
+
+    seen: dict[str, object] = {}
+
+    def fake_run_daemon(cfg: object, duration: float | None = None, recorder: object = None,
+                        status_lines: bool = True) -> int:
+        assert isinstance(recorder, Recorder)
+        seen["buses"] = [b.channel for b in recorder.buses]
+        seen["duration"] = duration
+        for k in range(3):
+            recorder.record_joints(k * 0.001, np.zeros(7), np.zeros(7))
+        return 0
+
+    monkeypatch.setattr(skind.daemon, "run_daemon", fake_run_daemon)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[skin]\nbuses = [{{name = "skin0", channel = "a-{tag}"}}, '
+                   f'{{name = "skin1", channel = "b-{tag}"}}]\n')
+    out = tmp_path / "rec"
+    assert main(["record", str(out), "--config", str(cfg), "--duration", "0.5"]) == 0
+    assert seen["duration"] == 0.5
+    doc = load_session(out)
+    assert doc["joints"]["samples"] == 3
+    assert doc["frame_clock"] == "loop" and doc["backend"] == "pybullet"
+    assert [b["name"] for b in doc["buses"]] == ["skin0", "skin1"]
+    assert seen["buses"] == [f"a-{tag}", f"b-{tag}"]
