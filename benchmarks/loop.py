@@ -38,7 +38,7 @@ def _goal(i: int, d: Daemon) -> None:
     g = GOALS[i % len(GOALS)]
     try:
         d.submit_goal(Goal(id=f"b{i}", position=g, orientation=None, max_speed=0.25))
-    except Exception as exc:  # noqa: BLE001 - a refused goal is reported, the run goes on
+    except Exception as exc:
         print(f"  goal {i} refused: {exc}")
 
 
@@ -57,11 +57,17 @@ def lockstep(cycles: int, controller: str) -> dict[str, float]:
             d.cycle()
         wall = time.perf_counter() - t0
         comp, _, _ = d.stats.window(d.stats.count - cycles)
-        p50, p99, mx = np.percentile(comp, [50, 99]).tolist() + [comp.max()]
+        p50, p99 = np.percentile(comp, [50, 99]).tolist()
+        mx = float(comp.max())
         del world_s
-        return {"p50_us": p50 * 1e6, "p99_us": p99 * 1e6, "max_us": mx * 1e6,
-                "wall_per_cycle_us": wall / cycles * 1e6, "speed_x": cycles * d.period / wall,
-                "fallbacks": d.controller_fallbacks}
+        return {
+            "p50_us": p50 * 1e6,
+            "p99_us": p99 * 1e6,
+            "max_us": mx * 1e6,
+            "wall_per_cycle_us": wall / cycles * 1e6,
+            "speed_x": cycles * d.period / wall,
+            "fallbacks": d.controller_fallbacks,
+        }
     finally:
         d.close()
 
@@ -91,13 +97,16 @@ def realtime(seconds: float, controller: str) -> dict[str, float]:
         stop.set()
         comp, late, _ = d.stats.window(n0)
         n = len(comp)
-        return {"cycles": n, "overruns": d.stats.overruns,
-                "overrun_fraction": d.stats.overruns / max(n, 1),
-                "compute_p50_us": float(np.percentile(comp, 50) * 1e6),
-                "compute_p99_us": float(np.percentile(comp, 99) * 1e6),
-                "late_p50_us": float(np.percentile(late, 50) * 1e6),
-                "late_p99_us": float(np.percentile(late, 99) * 1e6),
-                "skipped_periods": 0}
+        return {
+            "cycles": n,
+            "overruns": d.stats.overruns,
+            "overrun_fraction": d.stats.overruns / max(n, 1),
+            "compute_p50_us": float(np.percentile(comp, 50) * 1e6),
+            "compute_p99_us": float(np.percentile(comp, 99) * 1e6),
+            "late_p50_us": float(np.percentile(late, 50) * 1e6),
+            "late_p99_us": float(np.percentile(late, 99) * 1e6),
+            "skipped_periods": 0,
+        }
     finally:
         d.close()
 
@@ -110,15 +119,19 @@ def main() -> None:
     args = ap.parse_args()
     print(f"lockstep, controller {args.controller}, {args.cycles} cycles:")
     r = lockstep(args.cycles, args.controller)
-    print(f"  compute p50 {r['p50_us']:.1f} us  p99 {r['p99_us']:.1f} us  max {r['max_us']:.0f} us"
-          f"  | wall per cycle {r['wall_per_cycle_us']:.1f} us ({r['speed_x']:.1f}x real time)"
-          f"  fallbacks {r['fallbacks']}")
+    print(
+        f"  compute p50 {r['p50_us']:.1f} us  p99 {r['p99_us']:.1f} us  max {r['max_us']:.0f} us"
+        f"  | wall per cycle {r['wall_per_cycle_us']:.1f} us ({r['speed_x']:.1f}x real time)"
+        f"  fallbacks {r['fallbacks']}"
+    )
     print(f"realtime 1 kHz, controller {args.controller}, {args.realtime_seconds} s, zenoh on:")
     r2 = realtime(args.realtime_seconds, args.controller)
-    print(f"  cycles {r2['cycles']}  overruns {r2['overruns']} "
-          f"({100 * r2['overrun_fraction']:.2f} % of periods)  compute p50 "
-          f"{r2['compute_p50_us']:.1f} us p99 {r2['compute_p99_us']:.1f} us  wake lateness p50 "
-          f"{r2['late_p50_us']:.1f} us p99 {r2['late_p99_us']:.1f} us")
+    print(
+        f"  cycles {r2['cycles']}  overruns {r2['overruns']} "
+        f"({100 * r2['overrun_fraction']:.2f} % of periods)  compute p50 "
+        f"{r2['compute_p50_us']:.1f} us p99 {r2['compute_p99_us']:.1f} us  wake lateness p50 "
+        f"{r2['late_p50_us']:.1f} us p99 {r2['late_p99_us']:.1f} us"
+    )
 
 
 if __name__ == "__main__":

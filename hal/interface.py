@@ -164,10 +164,10 @@ class ArmBackend(ABC):
     @abstractmethod
     def _on_configure(self) -> None: ...
 
-    def _on_activate(self) -> None:
+    def _on_activate(self) -> None:  # noqa: B027 - optional hook
         """Default: nothing to do."""
 
-    def _on_deactivate(self) -> None:
+    def _on_deactivate(self) -> None:  # noqa: B027 - optional hook
         """Default: nothing to do."""
 
     @abstractmethod
@@ -182,7 +182,7 @@ class ArmBackend(ABC):
     def write(self, dq: FloatArray) -> HalStatus:
         """Command joint velocities ``dq`` (rad/s) for the next period. Never raises."""
 
-    def advance(self) -> None:
+    def advance(self) -> None:  # noqa: B027 - optional hook
         """Let the world move one period after ``write`` (a simulator steps its physics).
 
         Called by the loop after the cycle's compute time is taken, so simulation cost is not

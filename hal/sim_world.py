@@ -118,7 +118,9 @@ class SimWorld:
             dq[i] = s[1]
             tau[i] = s[3]
 
-    def command_velocity(self, dq: Sequence[float] | FloatArray, max_force: Sequence[float]) -> None:
+    def command_velocity(
+        self, dq: Sequence[float] | FloatArray, max_force: Sequence[float]
+    ) -> None:
         """Velocity motors on every controlled joint, torque-limited by ``max_force`` (N·m)."""
         pb.setJointMotorControlArray(
             self.robot,
@@ -154,7 +156,9 @@ class SimWorld:
             pb.GEOM_BOX, halfExtents=list(half_extents), physicsClientId=c
         )
         vis = pb.createVisualShape(
-            pb.GEOM_BOX, halfExtents=list(half_extents), rgbaColor=[0.3, 0.5, 1, 1],
+            pb.GEOM_BOX,
+            halfExtents=list(half_extents),
+            rgbaColor=[0.3, 0.5, 1, 1],
             physicsClientId=c,
         )
         body = pb.createMultiBody(0, col, vis, basePosition=list(position), physicsClientId=c)
@@ -182,9 +186,7 @@ class SimWorld:
         bodies = np.full(n, -1, dtype=np.int64)
         if n == 0:
             return bodies
-        hits = pb.rayTestBatch(
-            origins.tolist(), ends.tolist(), physicsClientId=self.client
-        )
+        hits = pb.rayTestBatch(origins.tolist(), ends.tolist(), physicsClientId=self.client)
         for i, h in enumerate(hits):
             bodies[i] = h[0]
             out_fraction[i] = h[2] if h[0] >= 0 else 1.0

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -176,8 +177,15 @@ def _run(
         cycle_us_p99=float(p99),
     )
     if plot_dir is not None:
-        _plot(plot_dir / f"{sc.name}-{controller}.png", sc, controller, ts, clearance, err,
-              daemon.mode)
+        _plot(
+            plot_dir / f"{sc.name}-{controller}.png",
+            sc,
+            controller,
+            ts,
+            clearance,
+            err,
+            daemon.mode,
+        )
     return result
 
 
@@ -238,21 +246,57 @@ def format_line(r: BenchResult, wall_s: float, sim_s: float) -> str:
     )
 
 
+def _run_one(args: tuple[Scenario, SkindConfig, str, Path | None]) -> tuple[BenchResult, float]:
+    """Worker: run one scenario, return its result and wall time (s)."""
+    sc, base, controller, plot_dir = args
+    w0 = time.perf_counter()
+    r = run_scenario(sc, base, controller, plot_dir)
+    return r, time.perf_counter() - w0
+
+
 def run_bench(
     scenarios: list[tuple[Path, Scenario]],
     base: SkindConfig,
     controller: str,
     json_out: Path | None,
     plot_dir: Path | None,
+    jobs: int = 1,
 ) -> list[BenchResult]:
-    """Run every scenario, print a line each, write the JSON list if asked."""
+    """Run every scenario (``jobs`` at a time, one process each), print a line each.
+
+    Results and lines keep the order of ``scenarios``; the JSON list is written if asked. A
+    summary line gives the simulated time per wall-clock second over the whole run.
+    """
+    tasks = [(sc, base, controller, plot_dir) for _, sc in scenarios]
     results: list[BenchResult] = []
-    for _, sc in scenarios:
-        w0 = time.perf_counter()
-        r = run_scenario(sc, base, controller, plot_dir)
-        wall = time.perf_counter() - w0
-        print(format_line(r, wall, sc.duration + WARMUP_S), flush=True)  # noqa: T201
-        results.append(r)
+    w0 = time.perf_counter()
+    sim_total = 0.0
+    outcomes: Iterator[tuple[BenchResult, float]]
+    if jobs <= 1 or len(tasks) <= 1:
+        outcomes = map(_run_one, tasks)
+        pool = None
+    else:
+        import multiprocessing as mp
+
+        pool = mp.get_context("spawn").Pool(min(jobs, len(tasks)))
+        outcomes = pool.imap(_run_one, tasks)
+    try:
+        for (_, sc), (r, wall) in zip(scenarios, outcomes, strict=True):
+            sim = sc.duration + WARMUP_S
+            sim_total += sim
+            print(format_line(r, wall, sim), flush=True)
+            results.append(r)
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+    wall_total = time.perf_counter() - w0
+    print(
+        f"{len(results)} scenarios, controller {controller}: {sim_total:.1f} s simulated in "
+        f"{wall_total:.1f} s wall ({sim_total / max(wall_total, 1e-9):.1f}x real time, "
+        f"{jobs} job{'s' if jobs != 1 else ''})",
+        flush=True,
+    )
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps([asdict(r) for r in results], indent=2))

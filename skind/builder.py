@@ -12,11 +12,11 @@ from typing import Any
 from hal.interface import ArmBackend, RobotSpec
 from hal.registry import backend_class
 from skind.config import SkindConfig
-from skind.errors import ConfigError
 from skind.control.base import Controller, ControlStatus
 from skind.control.body import BodyModel
 from skind.control.factory import make_controller
 from skind.control.task import TaskRef
+from skind.errors import ConfigError
 from skind.kinematics import Kinematics, resolve_urdf
 from skind.limiter import Limiter
 from skind.localization import SkinPerception
@@ -120,7 +120,14 @@ def build_components(cfg: SkindConfig, recorder: Any = None) -> Components:
 
     perception = SkinPerception.from_layout(layout, kin, cloud, self_filter=self_filter)
     controller = make_controller(
-        cc.kind, kin, lim, cc.ik, cfg.loop.period, qp=cc.qp, flacco=cc.flacco, body=body,
+        cc.kind,
+        kin,
+        lim,
+        cc.ik,
+        cfg.loop.period,
+        qp=cc.qp,
+        flacco=cc.flacco,
+        body=body,
         box=cc.box,
     )
     arm = make_arm(cfg)
@@ -162,7 +169,8 @@ def attach_emulator(comps: Components, cfg: SkindConfig) -> None:
         world = getattr(comps.arm, "world", None)
         if world is None:
             raise ConfigError(
-                None, "hal.skin_emulator",
+                None,
+                "hal.skin_emulator",
                 f"'world' needs a backend with a simulated world; {comps.arm.name!r} has none "
                 "(use 'kinematic')",
             )

@@ -159,7 +159,7 @@ class Daemon:
 
     def diagnostics(self) -> dict[str, Any]:
         """Loop timing, controller and driver counters (called from the telemetry thread)."""
-        comp, late, _ = self.stats.window(max(0, self.stats.count - 1000))
+        comp, _, _ = self.stats.window(max(0, self.stats.count - 1000))
         p50, p99, mx = CycleStats.percentiles_us(comp)
         d: dict[str, Any] = {
             "t": self.t,
@@ -307,11 +307,7 @@ class Daemon:
         c = self.c
         mode = self._mode
         perception = c.perception
-        if (
-            perception is not None
-            and perception.n_unknown
-            and mode in (Mode.MOVING, Mode.REACHED)
-        ):
+        if perception is not None and perception.n_unknown and mode in (Mode.MOVING, Mode.REACHED):
             self.stop_cause = (
                 f"protective stop: {perception.n_unknown} skin sensors unknown "
                 "(stale, faulted or never received)"

@@ -64,11 +64,7 @@ class Kinematics:
         missing = [j for j in joints if not full.existJointName(j)]
         if missing:
             raise ValueError(f"{path}: joints {missing} not in the URDF")
-        lock = [
-            jid
-            for jid in range(1, full.njoints)
-            if full.names[jid] not in joints
-        ]
+        lock = [jid for jid in range(1, full.njoints) if full.names[jid] not in joints]
         model = pin.buildReducedModel(full, lock, pin.neutral(full)) if lock else full
         if [model.names[i] for i in range(1, model.njoints)] != list(joints):
             raise ValueError(

@@ -96,9 +96,7 @@ class Limiter:
         self.last_error: str | None = None
         self.reset(np.zeros(self.n))
 
-    def reset(
-        self, velocity: FloatArray, acceleration: FloatArray | None = None
-    ) -> None:
+    def reset(self, velocity: FloatArray, acceleration: FloatArray | None = None) -> None:
         """Start from a measured state (rad/s, rad/s^2), e.g. at activation or after a fault."""
         self.velocity[:] = velocity
         self.acceleration[:] = 0.0 if acceleration is None else acceleration

@@ -8,6 +8,7 @@ simulated seconds, held before the first and after the last row). An invalid fil
 
 from __future__ import annotations
 
+import itertools
 import math
 import tomllib
 from pathlib import Path
@@ -86,7 +87,7 @@ class ScenarioObstacle(_Strict):
         rows = self.path
         if t <= rows[0][0]:
             return np.array(rows[0][1:])
-        for a, b in zip(rows, rows[1:], strict=False):
+        for a, b in itertools.pairwise(rows):
             if t <= b[0]:
                 span = b[0] - a[0]
                 s = 0.0 if span <= 0.0 else (t - a[0]) / span
@@ -128,7 +129,7 @@ def load_scenario(path: Path | str) -> Scenario:
         key = format_loc(tuple(err["loc"]))
         msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
         if msg.startswith("Value error, "):
-            msg = msg[len("Value error, "):]
+            msg = msg[len("Value error, ") :]
         raise ConfigError(path, key, msg) from None
 
 

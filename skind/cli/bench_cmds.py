@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 from typing import Any
 
@@ -17,10 +18,20 @@ def register(sub: Any) -> None:
     p.add_argument("paths", nargs="+", metavar="FILE_OR_DIR")
     p.add_argument("--controller", choices=("qp", "flacco", "none"), default="qp")
     p.add_argument("--json", type=Path, help="write the results as a JSON list")
-    p.add_argument("--out", type=Path, default=Path("bench-out"),
-                   help="folder for the plots (one PNG per scenario; default bench-out)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("bench-out"),
+        help="folder for the plots (one PNG per scenario; default bench-out)",
+    )
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--config", help="base configuration (default: config/sim.toml)")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="scenarios run in parallel, one process each (default: CPU count)",
+    )
     p.set_defaults(func=cmd_bench)
 
 
@@ -31,5 +42,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     scenarios = collect_scenarios(args.paths)
     base = load_config(args.config)
-    run_bench(scenarios, base, args.controller, args.json, None if args.no_plots else args.out)
+    run_bench(
+        scenarios,
+        base,
+        args.controller,
+        args.json,
+        None if args.no_plots else args.out,
+        jobs=max(1, args.jobs),
+    )
     return 0

@@ -84,7 +84,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
                     def done(s: dict[str, Any], gid: Any = gid) -> bool:
                         return s.get("goal_id") == gid and s.get("mode") in (
-                            "reached", "stopped", "fault"
+                            "reached",
+                            "stopped",
+                            "fault",
                         )
 
                     state = wait_for_state(

@@ -58,7 +58,7 @@ def skin_config(path: str | None) -> SkinConfig:
     from skind.config import SkindConfig, load_config
 
     if "skin" in SkindConfig.model_fields:
-        skin = load_config(path).skin  # type: ignore[attr-defined]
+        skin = load_config(path).skin
         if isinstance(skin, SkinConfig):
             return skin
     if path is None:

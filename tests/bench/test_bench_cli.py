@@ -10,16 +10,27 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 FIELDS = {
-    "name", "controller", "reached", "time_to_goal", "final_error", "min_clearance",
-    "collisions", "max_velocity_ratio", "max_acceleration_ratio", "max_jerk_ratio",
-    "deadline_misses", "cycle_us_p50", "cycle_us_p99",
+    "name",
+    "controller",
+    "reached",
+    "time_to_goal",
+    "final_error",
+    "min_clearance",
+    "collisions",
+    "max_velocity_ratio",
+    "max_acceleration_ratio",
+    "max_jerk_ratio",
+    "deadline_misses",
+    "cycle_us_p50",
+    "cycle_us_p99",
 }
 
 
 def skind(*args: str) -> subprocess.CompletedProcess[str]:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "skind", *args], capture_output=True,
-                          text=True, timeout=600, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "skind", *args], capture_output=True, text=True, timeout=600, env=env
+    )
 
 
 def test_bench_runs_scenarios_and_writes_spec_json(tmp_path: Path) -> None:

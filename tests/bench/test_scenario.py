@@ -52,7 +52,7 @@ def test_defaults_and_piecewise_linear_path(tmp_path: Path) -> None:
     ("old", "new", "key", "needle"),
     [
         ('name = "s"\n', 'name = "s"\ncolour = "red"\n', "colour", "unknown key"),
-        ('duration = 2.0\n', "", "duration", "Field required"),
+        ("duration = 2.0\n", "", "duration", "Field required"),
         ("[goal]\nposition = [0.45, 0.30, 0.35]\n", "[goal]\n", "goal.position", "required"),
         ("[6.0, 0.2, 0.4, 0.4]", "[-1.0, 0.2, 0.4, 0.4]", "obstacle[0].path", "back in time"),
         ("radius = 0.08", "radius = -0.08", "obstacle[0].radius", "greater than 0"),

@@ -42,8 +42,11 @@ def test_every_shipped_config_validates() -> None:
         ("[loop]\nrate = 1000\n", "loop.rate", "unknown key"),
         ('[hal.pybullet]\npacing = "fast"\n', "hal.pybullet.pacing", "'realtime' or 'lockstep'"),
         ("[robot.limits]\ndq_max = [1, 2, 3]\n", "robot.limits.dq_max", "too few values"),
-        ("[robot.limits]\nq_min = [0,0,0,0,0,0,0]\nq_max = [0,1,1,1,1,1,1]\n",
-         "robot.limits", "q_min 0.0 must be below q_max 0.0"),
+        (
+            "[robot.limits]\nq_min = [0,0,0,0,0,0,0]\nq_max = [0,1,1,1,1,1,1]\n",
+            "robot.limits",
+            "q_min 0.0 must be below q_max 0.0",
+        ),
         ('[zenoh]\nlisten = "tcp/127.0.0.1:7447"\n', "zenoh.listen", "tuple"),
     ],
 )

@@ -1,4 +1,4 @@
-"""Deployment: the systemd unit verifies cleanly, sd_notify speaks the protocol, the Dockerfile runs skind."""
+"""Deployment: the systemd unit verifies, sd_notify speaks the protocol, Docker runs skind."""
 
 from __future__ import annotations
 
@@ -27,7 +27,9 @@ def test_systemd_unit_verifies_without_any_warning(tmp_path: Path) -> None:
     copy.write_text(unit.replace("/opt/skind/bin/skind", exe))
     res = subprocess.run(
         ["systemd-analyze", "verify", "--man=no", str(copy)],
-        capture_output=True, text=True, timeout=60,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert res.returncode == 0, res.stderr
     assert res.stderr.strip() == "", res.stderr
@@ -39,8 +41,13 @@ def test_notifier_sends_ready_watchdog_stopping(tmp_path: Path) -> None:
     server.bind(str(path))
     server.settimeout(2.0)
     try:
-        n = Notifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "2000000",
-                      "WATCHDOG_PID": str(os.getpid())})
+        n = Notifier(
+            {
+                "NOTIFY_SOCKET": str(path),
+                "WATCHDOG_USEC": "2000000",
+                "WATCHDOG_PID": str(os.getpid()),
+            }
+        )
         assert n.enabled and n.watchdog_interval == pytest.approx(1.0)
         assert n.ready(status="running")
         assert server.recv(4096) == b"READY=1\nSTATUS=running"

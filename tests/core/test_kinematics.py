@@ -77,8 +77,9 @@ def test_ready_pose_matches_franka(kin: Kinematics) -> None:
     np.testing.assert_allclose(p, [0.307, 0.0, 0.487], atol=2e-3)
 
 
-def _fd_position(kin: Kinematics, fid: int, q: np.ndarray, point_local: np.ndarray | None,
-                 h: float = 1e-6) -> np.ndarray:
+def _fd_position(
+    kin: Kinematics, fid: int, q: np.ndarray, point_local: np.ndarray | None, h: float = 1e-6
+) -> np.ndarray:
     J = np.zeros((3, kin.nq))
     for i in range(kin.nq):
         pts = []

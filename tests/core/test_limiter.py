@@ -73,7 +73,7 @@ def test_ruckig_failure_is_counted_and_brakes_within_limits() -> None:
     for _ in range(800):
         lim.step(0.5 * V)
     # corrupt ruckig's input so it raises: the fallback must brake, count, never explode
-    lim._inp.max_jerk = [-1.0] * 7  # noqa: SLF001 - fault injection
+    lim._inp.max_jerk = [-1.0] * 7
     vel = [lim.velocity.copy()]
     for _ in range(1500):
         assert lim.step(0.5 * V) is LimiterOutcome.ERROR

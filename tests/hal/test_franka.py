@@ -5,10 +5,9 @@ from __future__ import annotations
 import math
 import os
 import sys
+import time
 from collections.abc import Iterator
 from typing import Any
-
-import time
 
 import numpy as np
 import pytest

@@ -49,10 +49,8 @@ def wait_for_port(port: int, timeout: float = 60.0, proc: object = None) -> None
 
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if proc is not None and getattr(proc, "poll")() is not None:
-            raise RuntimeError(
-                f"process exited with {getattr(proc, 'returncode')} before listening"
-            )
+        if proc is not None and proc.poll() is not None:
+            raise RuntimeError(f"process exited with {proc.returncode} before listening")
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
             s.settimeout(0.2)
             if s.connect_ex(("127.0.0.1", port)) == 0:

@@ -29,15 +29,24 @@ def test_spec_client_against_skind_run(tmp_path: Path) -> None:
     cfg.write_text(base.replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{port}"))
     daemon = subprocess.Popen(
         [sys.executable, "-m", "skind", "run", "--config", str(cfg)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
         start_new_session=True,
     )
     try:
         wait_for_port(port, proc=daemon)
         client = subprocess.run(
-            [sys.executable, str(ROOT / "tests" / "clients" / "spec_client.py"),
-             "--endpoint", f"tcp/127.0.0.1:{port}"],
-            capture_output=True, text=True, timeout=120,
+            [
+                sys.executable,
+                str(ROOT / "tests" / "clients" / "spec_client.py"),
+                "--endpoint",
+                f"tcp/127.0.0.1:{port}",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
         )
         assert client.returncode == 0, client.stdout + client.stderr
     finally:
@@ -51,5 +60,6 @@ def test_spec_client_against_skind_run(tmp_path: Path) -> None:
     # one status line per second: mode, EE position, loop p50/p99, overruns
     lines = [ln for ln in out.splitlines() if ln.startswith("t=")]
     assert lines, out
-    assert all("mode=" in ln and "ee=(" in ln and "p99=" in ln and "overruns=" in ln
-               for ln in lines)
+    assert all(
+        "mode=" in ln and "ee=(" in ln and "p99=" in ln and "overruns=" in ln for ln in lines
+    )

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from skind.daemon import Daemon, Mode
+from skind.daemon import Daemon
 from skind.errors import GoalError
 from skind.zenoh_client import open_client_session, send_goal, send_stop, wait_for_state
 from tests.integration.conftest import config_with
@@ -18,8 +18,9 @@ from tests.integration.conftest import config_with
 
 @pytest.fixture
 def running(endpoint: str) -> Iterator[tuple[Daemon, zenoh.Session]]:
-    cfg = config_with({"hal": {"pybullet": {"pacing": "realtime"}},
-                       "zenoh": {"listen": [endpoint]}})
+    cfg = config_with(
+        {"hal": {"pybullet": {"pacing": "realtime"}}, "zenoh": {"listen": [endpoint]}}
+    )
     daemon = Daemon(cfg)
     daemon.start()
     th = threading.Thread(target=daemon.run, name="daemon-under-test")
@@ -27,8 +28,9 @@ def running(endpoint: str) -> Iterator[tuple[Daemon, zenoh.Session]]:
     session = open_client_session(endpoint)
     try:
         # goals are refused until every skin sensor has reported once
-        fresh = wait_for_state(session, "skind", "panda", lambda s: s["stale_sensors"] == 0,
-                               timeout=20)
+        fresh = wait_for_state(
+            session, "skind", "panda", lambda s: s["stale_sensors"] == 0, timeout=20
+        )
         assert fresh is not None
         yield daemon, session
     finally:
@@ -39,10 +41,16 @@ def running(endpoint: str) -> Iterator[tuple[Daemon, zenoh.Session]]:
         assert not th.is_alive()
 
 
-def _wait_mode(session: zenoh.Session, modes: tuple[str, ...], timeout: float = 20.0,
-               goal_id: str | None = None) -> dict:
+def _wait_mode(
+    session: zenoh.Session,
+    modes: tuple[str, ...],
+    timeout: float = 20.0,
+    goal_id: str | None = None,
+) -> dict:
     st = wait_for_state(
-        session, "skind", "panda",
+        session,
+        "skind",
+        "panda",
         lambda s: s["mode"] in modes and (goal_id is None or s["goal_id"] == goal_id),
         timeout=timeout,
     )
@@ -75,15 +83,20 @@ def test_stop_mid_motion_ends_stopped_at_rest(running: tuple[Daemon, zenoh.Sessi
     daemon, session = running
     send_goal(session, "skind", "panda", (0.40, -0.30, 0.30), goal_id="g3")
     _wait_mode(session, ("moving",), goal_id="g3")
-    wait_for_state(session, "skind", "panda",
-                   lambda s: float(np.max(np.abs(s["dq"]))) > 0.2, timeout=10)
+    wait_for_state(
+        session, "skind", "panda", lambda s: float(np.max(np.abs(s["dq"]))) > 0.2, timeout=10
+    )
     send_stop(session, "skind", "panda")
     st = _wait_mode(session, ("stopped",))
     # ruckig brakes the command to exactly zero; the simulated joints follow it
     assert daemon.c.limiter.at_rest()
-    st = wait_for_state(session, "skind", "panda",
-                        lambda s: s["mode"] == "stopped" and max(map(abs, s["dq"])) < 1e-3,
-                        timeout=5)
+    st = wait_for_state(
+        session,
+        "skind",
+        "panda",
+        lambda s: s["mode"] == "stopped" and max(map(abs, s["dq"])) < 1e-3,
+        timeout=5,
+    )
     assert st is not None
     assert st["goal_id"] is None
 
@@ -119,7 +132,7 @@ def test_malformed_goal_gets_error_reply_and_changes_nothing(
 
 def test_goal_refused_in_fault_names_the_fault(running: tuple[Daemon, zenoh.Session]) -> None:
     daemon, session = running
-    daemon._enter_fault("injected: test fault")  # noqa: SLF001 - fault injection
+    daemon._enter_fault("injected: test fault")
     with pytest.raises(GoalError, match="fault"):
         send_goal(session, "skind", "panda", (0.45, 0.0, 0.45))
     st = _wait_mode(session, ("fault",))

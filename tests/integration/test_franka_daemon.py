@@ -11,17 +11,17 @@ import pytest
 
 pytest.importorskip("pylibfranka")
 
-from skind.config import CONFIG_DIR, load_config  # noqa: E402
-from skind.daemon import Daemon  # noqa: E402
-from skind.errors import GoalError  # noqa: E402
-from skind.zenoh_client import (  # noqa: E402
+from skind.config import CONFIG_DIR, load_config
+from skind.daemon import Daemon
+from skind.errors import GoalError
+from skind.zenoh_client import (
     open_client_session,
     send_goal,
     send_recover,
     wait_for_state,
 )
-from tests.franka_sim import FrankySim, franky_sim_available, franky_sim_server  # noqa: E402
-from tests.integration.conftest import config_with, wait_for_port  # noqa: E402
+from tests.franka_sim import FrankySim, franky_sim_available, franky_sim_server
+from tests.integration.conftest import config_with, wait_for_port
 
 pytestmark = [
     pytest.mark.franka,
@@ -63,7 +63,7 @@ def _state(session, pred, timeout: float = 30.0) -> dict:  # type: ignore[no-unt
 def test_goal_reached_within_limits(daemon: Daemon, endpoint: str) -> None:
     with open_client_session(endpoint) as session:
         st0 = _state(session, lambda s: s["mode"] == "idle")
-        goal = tuple(np.array(st0["ee_position"]) + (0.08, 0.10, -0.06))
+        goal = tuple(np.add(st0["ee_position"], (0.08, 0.10, -0.06)))
         send_goal(session, "skind", "panda", goal, goal_id="f1")
         st = _state(session, lambda s: s["goal_id"] == "f1" and s["mode"] == "reached")
         assert np.linalg.norm(np.array(st["ee_position"]) - goal) < 0.01
@@ -79,7 +79,7 @@ def test_goal_reached_within_limits(daemon: Daemon, endpoint: str) -> None:
 def test_killed_sim_faults_and_recovers(daemon: Daemon, sim: FrankySim, endpoint: str) -> None:
     with open_client_session(endpoint) as session:
         st0 = _state(session, lambda s: s["mode"] == "idle")
-        far = tuple(np.array(st0["ee_position"]) + (0.0, 0.25, -0.1))
+        far = tuple(np.add(st0["ee_position"], (0.0, 0.25, -0.1)))
         send_goal(session, "skind", "panda", far, goal_id="f2")
         _state(session, lambda s: s["mode"] == "moving" and max(map(abs, s["dq"])) > 0.05)
         t_kill = time.monotonic()
@@ -94,7 +94,7 @@ def test_killed_sim_faults_and_recovers(daemon: Daemon, sim: FrankySim, endpoint
         reply = send_recover(session, "skind", "panda", timeout=60.0)
         assert reply.get("mode") == "idle"
         st = _state(session, lambda s: s["mode"] == "idle" and s["fault"] is None)
-        goal = tuple(np.array(st["ee_position"]) + (0.05, -0.05, 0.0))
+        goal = tuple(np.add(st["ee_position"], (0.05, -0.05, 0.0)))
         send_goal(session, "skind", "panda", goal, goal_id="f3")
         st = _state(session, lambda s: s["goal_id"] == "f3" and s["mode"] == "reached")
         assert np.linalg.norm(np.array(st["ee_position"]) - goal) < 0.01
