@@ -1,0 +1,195 @@
+"""Controller ``none``: damped pseudoinverse IK with null-space joint centering, no avoidance.
+
+``qdot = J# xdot + (I - J# J) qdot0`` with ``J# = J^T (J J^T + lambda I)^-1``, computed as
+``qdot = qdot0 + J^T (J J^T + lambda I)^-1 (xdot - J qdot0)`` (one solve). The damping is
+``lambda = lambda0 (1 - w/w0)^2`` when the manipulability ``w = sqrt(det(J J^T))`` is below
+``w0``, else 0, plus a 1e-12 floor that only keeps the solve defined at an exact singularity
+with ``lambda0 = 0``. ``qdot0 = -k grad H`` with the joint-range cost
+``H = 1/(2n) sum(((q_i - qmid_i)/(q_max_i - q_min_i))^2)``: ``k > 0`` moves away from the limits
+(the seed's listing adds the gradient, which drives toward them). ``J`` is the 3x7 position
+Jacobian of the tool for a position-only task, else its 6x7 Jacobian (base-frame axes). The
+result is brought into the :class:`JointVelocityBox`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from skind.config import IkConfig, JointLimits
+from skind.control.base import ControlStatus, JointVelocityBox
+from skind.control.body import BodyModel
+from skind.control.params import JointBoxConfig
+from skind.control.task import TaskRef
+from skind.kinematics import Kinematics
+from skind.types import FloatArray, ObstacleCloud
+
+#: damping floor: keeps ``J J^T + lambda I`` invertible at an exact singularity when lambda0 = 0,
+#: small enough that the null-space leakage ``|J N qdot0|`` stays far below 1e-9.
+LAMBDA_FLOOR = 1e-12
+
+
+class IkController:
+    """Damped least-squares IK toward the task twist, the reference without avoidance.
+
+    Args:
+        limits: joint limits (position limits define the centring cost and the box).
+        ik: damping (``damping_lambda0``, ``damping_w0``) and null-space gain (``null_gain``).
+        period: control period (s), for the velocity box.
+        box: the velocity box's acceleration fraction.
+        body: optional body model, only to report :attr:`min_distance` for telemetry.
+
+    Attributes:
+        jacobian: (m, 7) task Jacobian of the last call (m = 3 or 6), base-frame axes.
+        manipulability: ``sqrt(det(J J^T))`` of the last call.
+        damping: lambda of the last call.
+
+    """
+
+    name = "none"
+
+    def __init__(
+        self,
+        limits: JointLimits,
+        ik: IkConfig,
+        period: float,
+        *,
+        box: JointBoxConfig | None = None,
+        body: BodyModel | None = None,
+    ) -> None:
+        self.box = JointVelocityBox(limits, period, box)
+        self.body = body
+        self._near = np.zeros(0 if body is None else body.n)
+        self.lambda0 = float(ik.damping_lambda0)
+        self.w0 = float(ik.damping_w0)
+        self.null_gain = float(ik.null_gain)
+        q_min = np.array(limits.q_min, dtype=float)
+        q_max = np.array(limits.q_max, dtype=float)
+        n = len(q_min)
+        self.q_mid = 0.5 * (q_min + q_max)
+        # qdot0 = -k dH/dq = -k (q - qmid) / (n (q_max - q_min)^2)
+        self._null_scale = -self.null_gain / (n * (q_max - q_min) ** 2)
+        self._J6 = np.zeros((6, n))
+        self._jt = {3: self._J6[:3], 6: self._J6}
+        self._jjt = {3: np.zeros((3, 3)), 6: np.zeros((6, 6))}
+        self._res = {3: np.zeros(3), 6: np.zeros(6)}
+        self._y = {3: np.zeros(3), 6: np.zeros(6)}
+        self._q0 = np.zeros(n)
+        self.jacobian: FloatArray = self._J6[:3]
+        self.manipulability = 0.0
+        self.damping = 0.0
+        self.fallbacks = 0
+        self.min_distance: float | None = None
+        self.active_constraints = 0
+
+    def null_space_velocity(self, q: FloatArray, out: FloatArray) -> FloatArray:
+        """``qdot0 = -k grad H`` (rad/s) at ``q``: the joint-centering preference."""
+        np.subtract(q, self.q_mid, out=out)
+        out *= self._null_scale
+        return out
+
+    def task_jacobian(self, kin: Kinematics, task: TaskRef) -> FloatArray:
+        """Fill and return the task Jacobian (3x7 or 6x7, base-frame axes) at ``kin``'s state."""
+        kin.frame_jacobian(kin.tool_id, out=self._J6)
+        self.jacobian = self._jt[6 if task.use_orientation else 3]
+        return self.jacobian
+
+    def solve_task(
+        self, J: FloatArray, xdot: FloatArray, q_null: FloatArray, out: FloatArray
+    ) -> bool:
+        """``out = q_null + J^T (J J^T + lambda I)^-1 (xdot - J q_null)`` (rad/s).
+
+        That is ``J# xdot + (I - J# J) q_null``. Sets :attr:`manipulability` and
+        :attr:`damping` from ``J``; returns False if the result is not finite.
+        """
+        m = len(J)
+        r = self._res[m]
+        np.dot(J, q_null, out=r)
+        np.subtract(xdot, r, out=r)
+        A = self._jjt[m]
+        np.dot(J, J.T, out=A)
+        y = self._y[m]
+        if not self._solve(A, r, y):
+            return False
+        np.dot(J.T, y, out=out)
+        out += q_null
+        return math.isfinite(np.add.reduce(out))
+
+    def _damping(self, w: float) -> float:
+        """Lambda for manipulability ``w``, including the floor."""
+        lam = self.lambda0 * (1.0 - w / self.w0) ** 2 if w < self.w0 else 0.0
+        return lam + LAMBDA_FLOOR
+
+    def _solve(self, A: FloatArray, r: FloatArray, y: FloatArray) -> bool:
+        """``y = (A + lambda I)^-1 r`` for ``A = J J^T``; sets manipulability and damping.
+
+        The 3x3 case (position task, the common one) uses the symmetric adjugate in Python
+        floats, several times cheaper than a LAPACK call through numpy at this size.
+        """
+        if len(r) == 3:
+            a, b, c, _, d, e, _, _, f = A.ravel().tolist()
+            det = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
+            w = math.sqrt(det) if det > 0.0 else 0.0
+            lam = self._damping(w)
+            a += lam
+            d += lam
+            f += lam
+            c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+            c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+            det = a * c00 + b * c01 + c * c02
+            self.manipulability, self.damping = w, lam
+            if not det > 0.0:
+                return False
+            r0, r1, r2 = r.tolist()
+            inv = 1.0 / det
+            y[0] = (c00 * r0 + c01 * r1 + c02 * r2) * inv
+            y[1] = (c01 * r0 + c11 * r1 + c12 * r2) * inv
+            y[2] = (c02 * r0 + c12 * r1 + c22 * r2) * inv
+            return True
+        w = math.sqrt(max(float(np.linalg.det(A)), 0.0))
+        lam = self._damping(w)
+        self.manipulability, self.damping = w, lam
+        A.reshape(-1)[:: len(r) + 1] += lam
+        try:
+            y[:] = np.linalg.solve(A, r)
+        except np.linalg.LinAlgError:
+            return False
+        return True
+
+    def compute(
+        self,
+        kin: Kinematics,
+        q: FloatArray,
+        dq: FloatArray,
+        task: TaskRef,
+        cloud: ObstacleCloud,
+        out: FloatArray,
+    ) -> ControlStatus:
+        """Write the IK joint velocity (rad/s) into ``out``; see :class:`Controller`."""
+        J = self.task_jacobian(kin, task)
+        q0 = self.null_space_velocity(q, self._q0)
+        if not self.solve_task(J, task.xdot[: len(J)], q0, out):
+            out[:] = 0.0
+            self.fallbacks += 1
+            return ControlStatus.FALLBACK_STOP
+        self.box.update(q)
+        self.box.saturate(out)
+        if self.body is not None:
+            self.body.update(kin)
+            self.min_distance = min_capsule_distance(self.body, cloud, self._near)
+        return ControlStatus.OK
+
+
+def min_capsule_distance(body: BodyModel, cloud: ObstacleCloud, scratch: FloatArray
+                         ) -> float | None:
+    """Smallest movable-capsule-to-point surface distance (m), None for an empty cloud.
+
+    ``scratch`` is an (n_caps,) buffer.
+    """
+    if cloud.n == 0:
+        return None
+    body.nearest(cloud.points[: cloud.n], scratch)
+    scratch[~body.movable] = np.inf
+    d = float(scratch.min())
+    return d if d < np.inf else None

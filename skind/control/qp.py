@@ -1,0 +1,286 @@
+"""Controller ``qp``: velocity dampers on the body capsules, one proxsuite QP per cycle.
+
+Formulation (variables ``x = qdot``, 7)::
+
+    minimise   1/2 (x - qdot_nom)^T (w J^T J + eps I) (x - qdot_nom)
+    subject to n^T J_c x <= xi (d - d_s)/(d_i - d_s) + n^T v_o   for every pair with d < d_i
+               lo <= x <= hi                                       (JointVelocityBox)
+
+``qdot_nom`` is exactly the ``none`` controller's command (damped IK toward the task twist plus
+null-space joint centering, already inside the box) and ``J`` its task Jacobian. The cost is the
+task slack ``delta = J (qdot_nom - x)`` eliminated analytically: ``w |delta|^2`` (the EE velocity
+lost) plus ``eps |x - qdot_nom|^2`` (regularisation, keeps the Hessian positive definite and
+pulls the self-motion toward the nominal centering). Because eps << w, a damper is satisfied
+with self-motion first and with end-effector deviation only when it must; the task never enters
+a constraint, so it can never make the QP infeasible. When ``qdot_nom`` already satisfies every
+damper it is the unique optimum and is returned without a solve (so with no obstacle ``qp`` ==
+``none`` exactly).
+
+Dampers: one row per movable capsule, on its soft-minimum distance ``d`` to the whole cloud
+(:class:`~skind.control.body.SoftProximity`, smoothing length ``smoothing``): ``n^T J_c`` is the
+softmax-weighted sum of the rows ``n_o^T J_{c_o}`` of the points (unit normal toward the point,
+point Jacobian at the segment's closest point ``c_o``), which is ``-dd/dq``, and ``n^T v_o`` the
+weighted obstacle velocity (zero when not estimated). The soft minimum is never above the true
+nearest distance, so keeping it above ``d_s`` keeps the nearest point there too; unlike the
+nearest point alone it does not jump when another point becomes the nearest, which would make
+the command chatter when the arm slides along a sampled surface. Below ``d_s`` the row demands
+moving away. Rows of capsules beyond ``d_i`` stay in the QP as zero rows with an infinite bound,
+so its size never changes (built once, warm-started).
+
+Numerics: the solved problem uses unit rows (each row and its bound divided by the row's norm,
+an equivalent problem); a row no joint can act on is dropped. The solver is warm-started from
+the previous solution; a failed warm start is retried cold at once (a warm start from a very
+different problem can stall proxsuite), and the solve after a failure starts cold.
+
+Failure handling: if the solve fails (infeasible: the box cannot provide the retreat speed) the
+negative right-hand sides are raised to ``RELAX_FLOOR`` (hold the distance instead of
+retreating, so ``qdot = 0`` is strictly feasible) and the QP is solved again
+(:attr:`QpController.relaxations`); if that fails too, or the result is not finite or violates a
+row by more than ``row_tolerance``, ``out`` is zeros and :attr:`ControlStatus.FALLBACK_STOP` is
+returned (:attr:`QpController.fallbacks`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from proxsuite import proxqp
+
+from skind.config import IkConfig, JointLimits
+from skind.control.base import ControlStatus
+from skind.control.body import BodyModel
+from skind.control.ik import IkController
+from skind.control.params import BodyConfig, JointBoxConfig, QpConfig
+from skind.control.task import TaskRef
+from skind.errors import ConfigError, SolverError
+from skind.kinematics import Kinematics
+from skind.types import FloatArray, ObstacleCloud
+
+_SOLVED = proxqp.QPSolverOutput.PROXQP_SOLVED
+
+#: approach speed (m/s per unit row) a relaxed (holding) row still allows, so that
+#: ``qdot = 0`` is strictly feasible.
+RELAX_FLOOR = 1e-4
+
+
+class QpController:
+    """Velocity-damper QP around the damped-IK command.
+
+    Args:
+        kin: the kinematics (for the body model's links).
+        limits: joint limits.
+        ik: IK parameters of the nominal command.
+        period: control period T (s).
+        qp: damper, cost and solver parameters.
+        body: a shared :class:`BodyModel`, or the capsule configuration to build one.
+        box: the velocity box's acceleration fraction.
+
+    Raises:
+        ConfigError: the damper violates the discrete-time condition ``xi T/(d_i - d_s) < 1``.
+
+    Attributes:
+        nominal: (7,) the ``none`` command of the last cycle (rad/s).
+        solves: QP solves so far; relaxations: solves retried with non-negative bounds;
+            fallbacks: cycles that ended in a stop.
+        last_error: the last solver failure (status and detail), or None.
+
+    """
+
+    name = "qp"
+
+    _WARM = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+    _COLD = proxqp.InitialGuess.NO_INITIAL_GUESS
+
+    def __init__(
+        self,
+        kin: Kinematics,
+        limits: JointLimits,
+        ik: IkConfig,
+        period: float,
+        qp: QpConfig | None = None,
+        body: BodyModel | BodyConfig | None = None,
+        *,
+        box: JointBoxConfig | None = None,
+    ) -> None:
+        cfg = qp or QpConfig()
+        ratio = cfg.xi * period / (cfg.d_influence - cfg.d_safe)
+        if not ratio < 1.0:
+            raise ConfigError(
+                None,
+                "qp.xi",
+                f"xi T / (d_i - d_s) = {ratio:.3g} must be below 1 for the discrete-time damper "
+                f"(xi {cfg.xi} m/s, T {period} s, d_i {cfg.d_influence} m, d_s {cfg.d_safe} m)",
+            )
+        self.config = cfg
+        self.ik = IkController(limits, ik, period, box=box)
+        self.body = body if isinstance(body, BodyModel) else BodyModel(kin, body)
+        nv = self.body.nv
+        #: damper rows: one per capsule (those of fixed capsules stay inactive)
+        self.n_in = self.body.n
+        self._gain = cfg.xi / (cfg.d_influence - cfg.d_safe)
+        self._fixed_rows = ~self.body.movable
+        self._fixed_inf = np.where(self.body.movable, 0.0, np.inf)
+        self._dfirst = np.zeros(self.body.n)
+        self._C = np.zeros((self.n_in, nv))
+        self._u = np.zeros(self.n_in)
+        self._viol = np.zeros(self.n_in)
+        self._norm = np.ones(self.n_in)
+        self._inactive = np.zeros(self.n_in, dtype=bool)
+        self._H = np.zeros((nv, nv))
+        self._Hdiag = self._H.reshape(-1)[:: nv + 1]
+        self._g = np.zeros(nv)
+        self.nominal = np.zeros(nv)
+        self._solver = proxqp.dense.QP(nv, 0, self.n_in, True, proxqp.dense.HessianType.Dense)
+        st = self._solver.settings
+        st.eps_abs = cfg.eps_abs
+        st.eps_rel = 0.0
+        st.max_iter = cfg.max_iter
+        st.max_iter_in = cfg.max_iter
+        st.verbose = False
+        st.initial_guess = self._WARM
+        self._warm = True
+        self._cold_retry = False
+        self._eps_primal_inf = float(st.eps_primal_inf)
+        v_max = self.ik.box.v_max
+        self._solver.init(
+            np.eye(nv), np.zeros(nv), None, None, self._C,
+            np.full(self.n_in, -np.inf), np.full(self.n_in, np.inf), -v_max, v_max,
+        )
+        self.solves = 0
+        self.relaxations = 0
+        self.fallbacks = 0
+        self.min_distance: float | None = None
+        self.active_constraints = 0
+        self.last_error: SolverError | None = None
+
+    def compute(
+        self,
+        kin: Kinematics,
+        q: FloatArray,
+        dq: FloatArray,
+        task: TaskRef,
+        cloud: ObstacleCloud,
+        out: FloatArray,
+    ) -> ControlStatus:
+        """Write the avoiding joint velocity (rad/s) into ``out``; see :class:`Controller`."""
+        nominal = self.nominal
+        if self.ik.compute(kin, q, dq, task, cloud, nominal) is not ControlStatus.OK:
+            return self._stop(out, SolverError("nominal IK failed", "non-finite task twist"))
+        self.active_constraints = 0
+        N = cloud.n
+        if N == 0:
+            self.min_distance = None
+            out[:] = nominal
+            return ControlStatus.OK
+        body, cfg = self.body, self.config
+        body.update(kin)
+        vel = cloud.velocities[:N]
+        soft = body.soft_closest(
+            cloud.points[:N], cfg.smoothing, vel if vel.any() else None, cfg.d_influence
+        )
+        d = soft.distance
+        inactive = self._inactive
+        np.greater_equal(d, cfg.d_influence, out=inactive)
+        inactive |= self._fixed_rows
+        n_active = self.n_in - int(np.count_nonzero(inactive))
+        self.active_constraints = n_active
+        np.add(soft.nearest, self._fixed_inf, out=self._dfirst)
+        dmin = float(self._dfirst.min())
+        self.min_distance = dmin if dmin < np.inf else None
+        if n_active == 0:
+            out[:] = nominal
+            return ControlStatus.OK
+        C, u = self._C, self._u
+        body.jacobian_rows(soft.wrench, body.column_mask, C)
+        # u = xi (d - d_s)/(d_i - d_s) + n^T v_o
+        np.subtract(d, cfg.d_safe, out=u)
+        u *= self._gain
+        u += soft.rate
+        np.copyto(u, np.inf, where=inactive)
+        viol = self._viol
+        np.dot(C, nominal, out=viol)
+        viol -= u
+        if not viol.max() > 0.0:
+            out[:] = nominal
+            return ControlStatus.OK
+        return self._solve(out)
+
+    def _solve(self, out: FloatArray) -> ControlStatus:
+        """Solve the QP (rows and bounds already in ``_C``, ``_u``); write ``out``."""
+        cfg, C, u, H, norm = self.config, self._C, self._u, self._H, self._norm
+        # unit rows (an equivalent problem, better conditioned); a row no joint can act on
+        # (n^T J_c = 0) can demand nothing and is dropped
+        C[self._inactive] = 0.0
+        np.einsum("ij,ij->i", C, C, out=norm)
+        np.sqrt(norm, out=norm)
+        dead = norm < 1e-6
+        norm[dead] = 1.0
+        u[dead] = np.inf
+        C /= norm[:, None]
+        u /= norm
+        J = self.ik.jacobian
+        np.dot(J.T, J, out=H)
+        H *= cfg.task_weight
+        self._Hdiag += cfg.regularization
+        np.dot(H, self.nominal, out=self._g)
+        np.negative(self._g, out=self._g)
+        box = self.ik.box
+        solver = self._solver
+        solver.update(H=H, g=self._g, C=C, u=u, l_box=box.lo, u_box=box.hi)
+        if self._run(out):
+            return ControlStatus.OK
+        if self._cold_retry and self._run(out):
+            return ControlStatus.OK
+        if (u < 0.0).any():
+            # hold instead of retreat: qdot = 0 is now strictly feasible, so the solver's
+            # infeasibility test (prone to false alarms on these degenerate problems) is off
+            self.relaxations += 1
+            np.maximum(u, RELAX_FLOOR, out=u)
+            solver.update(u=u)
+            st = solver.settings
+            st.eps_primal_inf = 1e-12
+            ok = self._run(out)
+            st.eps_primal_inf = self._eps_primal_inf
+            if ok:
+                return ControlStatus.OK
+        info = solver.results.info
+        return self._stop(
+            out,
+            SolverError(
+                str(info.status.name),
+                f"{info.iter} iterations, primal residual {info.pri_res:.3g}, "
+                f"{self.active_constraints} damper rows",
+            ),
+        )
+
+    def _run(self, out: FloatArray) -> bool:
+        """Solve, warm-started unless the previous solve failed (its duals would mislead)."""
+        st = self._solver.settings
+        self._cold_retry = self._warm  # a failed warm start is retried cold
+        st.initial_guess = self._WARM if self._warm else self._COLD
+        self.solves += 1
+        self._solver.solve()
+        self._warm = self._accept(out)
+        return self._warm
+
+    def _accept(self, out: FloatArray) -> bool:
+        """Copy a usable solution into ``out``: solved, finite and within the rows."""
+        res = self._solver.results
+        if res.info.status != _SOLVED:
+            return False
+        x = res.x
+        if not np.isfinite(x).all():
+            return False
+        box = self.ik.box
+        np.minimum(x, box.hi, out=out)
+        np.maximum(out, box.lo, out=out)
+        viol = self._viol
+        np.dot(self._C, out, out=viol)
+        viol -= self._u
+        viol *= self._norm  # back to m/s
+        return not viol.max() > self.config.row_tolerance
+
+    def _stop(self, out: FloatArray, err: SolverError) -> ControlStatus:
+        out[:] = 0.0
+        self.fallbacks += 1
+        self.last_error = err
+        return ControlStatus.FALLBACK_STOP

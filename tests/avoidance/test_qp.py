@@ -1,0 +1,247 @@
+"""Controller ``qp``: equals ``none`` without obstacles, respects every bound on random inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from skind.config import IkConfig, JointLimits
+from skind.control.base import ControlStatus
+from skind.control.body import BodyModel
+from skind.control.ik import IkController
+from skind.control.params import JointBoxConfig, QpConfig
+from skind.control.qp import RELAX_FLOOR, QpController
+from skind.control.task import TaskRef
+from skind.errors import ConfigError
+from skind.kinematics import Kinematics
+from skind.types import FloatArray, ObstacleCloud
+from tests.avoidance.conftest import PERIOD, random_q, sphere_points
+
+
+def random_task(rng: np.random.Generator) -> TaskRef:
+    xdot = np.r_[rng.uniform(-0.25, 0.25, 3), rng.uniform(-0.5, 0.5, 3)]
+    return TaskRef(xdot, bool(rng.random() < 0.5))
+
+
+def near_arm_cloud(rng: np.random.Generator, body: BodyModel, n: int = 162,
+                   self_filter: bool = True, min_distance: float | None = None) -> FloatArray:
+    """Points scattered around the capsules, many inside the safety distance.
+
+    With ``self_filter`` the points inside a capsule are dropped, as the skin's self-filter
+    does; without it some lie inside the body (a worst case the controller must survive).
+    With ``min_distance`` (m) only points at least that far from every capsule are kept.
+    """
+    caps = rng.integers(1, body.n, n)
+    dirs = rng.normal(size=(n, 3))
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    along = rng.uniform(-1.0, 1.0, n) * body.half_length[caps]
+    dist = body.radius[caps] + rng.uniform(-0.02, 0.35, n)
+    pts = body.center[caps] + along[:, None] * body.axis[caps] + dist[:, None] * dirs
+    if self_filter:
+        pts = pts[~body.points_inside(pts)]
+    if min_distance is not None:
+        pts = pts[body.distances(pts)[body.movable].min(axis=0) >= min_distance]
+    return np.asarray(pts)
+
+
+def damper_rows(body: BodyModel, cloud: ObstacleCloud, cfg: QpConfig
+                ) -> tuple[FloatArray, FloatArray]:
+    """The damper rows and bounds of the active capsules, from the soft-minimum distance."""
+    pts, vel = cloud.points[: cloud.n], cloud.velocities[: cloud.n]
+    soft = body.soft_closest(pts, cfg.smoothing, vel)
+    rows = np.zeros((body.n, 7))
+    body.jacobian_rows(soft.wrench, body.column_mask, rows)
+    rhs = cfg.xi * (soft.distance - cfg.d_safe) / (cfg.d_influence - cfg.d_safe) + soft.rate
+    keep = body.movable & (soft.distance < cfg.d_influence)
+    keep &= np.linalg.norm(rows, axis=1) >= 1e-6  # no joint can act on it: the QP drops it
+    return rows[keep], rhs[keep]
+
+
+def test_without_obstacles_qp_equals_none(kin: Kinematics, limits: JointLimits,
+                                          ik_config: IkConfig) -> None:
+    qp = QpController(kin, limits, ik_config, PERIOD)
+    ik = IkController(limits, ik_config, PERIOD)
+    rng = np.random.default_rng(20)
+    a, b = np.zeros(7), np.zeros(7)
+    empty = ObstacleCloud(8)
+    far = ObstacleCloud(8)
+    far.set_points(np.array([[3.0, 3.0, 3.0], [-3.0, 2.0, 0.5]]))
+    for _ in range(50):
+        q = random_q(rng, limits, inset=0.0)
+        kin.update(q)
+        task = random_task(rng)
+        assert ik.compute(kin, q, np.zeros(7), task, empty, a) is ControlStatus.OK
+        for cloud in (empty, far):
+            assert qp.compute(kin, q, np.zeros(7), task, cloud, b) is ControlStatus.OK
+            np.testing.assert_allclose(b, a, atol=1e-12)
+    assert qp.solves == 0
+
+
+def test_non_binding_dampers_leave_the_command_unchanged(kin: Kinematics, limits: JointLimits,
+                                                         ik_config: IkConfig) -> None:
+    """An obstacle within d_i the nominal motion is not approaching: still the ``none`` command."""
+    qp = QpController(kin, limits, ik_config, PERIOD)
+    ik = IkController(limits, ik_config, PERIOD)
+    q = np.array(kin.q)
+    p, _ = kin.tool_pose()
+    cloud = ObstacleCloud(200)
+    cloud.set_points(sphere_points(p + np.array([0.0, 0.0, -0.2]), 0.03))
+    task = TaskRef(np.array([0.0, 0.0, 0.1, 0.0, 0.0, 0.0]), False)  # moving away, upward
+    a, b = np.zeros(7), np.zeros(7)
+    ik.compute(kin, q, np.zeros(7), task, cloud, a)
+    assert qp.compute(kin, q, np.zeros(7), task, cloud, b) is ControlStatus.OK
+    assert qp.active_constraints > 0 and qp.min_distance is not None
+    np.testing.assert_allclose(b, a, atol=1e-12)
+
+
+def test_solution_is_the_optimum_of_the_stated_qp(kin: Kinematics, limits: JointLimits,
+                                                  ik_config: IkConfig) -> None:
+    """The proxsuite result matches an independent solve of the same problem (scipy SLSQP)."""
+    optimize = pytest.importorskip("scipy.optimize")
+    cfg = QpConfig()
+    qp = QpController(kin, limits, ik_config, PERIOD, cfg)
+    p, _ = kin.tool_pose()
+    cloud = ObstacleCloud(200)
+    cloud.set_points(sphere_points(p + np.array([0.12, 0.05, -0.05]), 0.04))
+    task = TaskRef(np.array([0.25, 0.1, -0.1, 0.0, 0.0, 0.0]), False)
+    q = np.array(kin.q)
+    out = np.zeros(7)
+    assert qp.compute(kin, q, np.zeros(7), task, cloud, out) is ControlStatus.OK
+    assert qp.solves >= 1
+    G, h = damper_rows(qp.body, cloud, cfg)
+    J = qp.ik.jacobian
+    H = cfg.task_weight * J.T @ J + cfg.regularization * np.eye(7)
+    x0 = qp.nominal.copy()
+    assert (G @ x0 - h).max() > 1e-3  # the nominal command really violates a damper
+    res = optimize.minimize(
+        lambda x: 0.5 * (x - x0) @ H @ (x - x0), np.zeros(7),
+        jac=lambda x: H @ (x - x0),
+        constraints=[{"type": "ineq", "fun": lambda x: h - G @ x, "jac": lambda x: -G}],
+        bounds=list(zip(qp.ik.box.lo, qp.ik.box.hi, strict=True)),
+        method="SLSQP", options={"ftol": 1e-14, "maxiter": 500},
+    )
+    assert res.success
+    np.testing.assert_allclose(out, res.x, atol=1e-4)
+    assert (G @ out - h).max() <= 1e-6
+
+
+@pytest.mark.parametrize(("self_filter", "min_distance"),
+                         [(True, None), (False, None), (True, 0.055)])
+def test_random_inputs_never_nan_and_respect_every_bound(kin: Kinematics, limits: JointLimits,
+                                                         ik_config: IkConfig, self_filter: bool,
+                                                         min_distance: float | None) -> None:
+    """Random q, task and clouds near the arm (inside d_s, or even inside the body)."""
+    cfg = QpConfig()
+    qp = QpController(kin, limits, ik_config, PERIOD, cfg)
+    rng = np.random.default_rng(21)
+    cloud = ObstacleCloud(256)
+    out = np.zeros(7)
+    solved = 0
+    for _ in range(150):
+        q = random_q(rng, limits, inset=0.0)
+        kin.update(q)
+        qp.body.update(kin)
+        pts = near_arm_cloud(rng, qp.body, self_filter=self_filter, min_distance=min_distance)
+        moving = min_distance is None and rng.random() < 0.3
+        vel = rng.normal(0.0, 0.2, pts.shape) if moving else None
+        cloud.set_points(pts, vel)
+        task = random_task(rng)
+        before, relaxed = qp.solves, qp.relaxations
+        status = qp.compute(kin, q, np.zeros(7), task, cloud, out)
+        solved += qp.solves > before
+        assert np.isfinite(out).all()
+        if status is ControlStatus.FALLBACK_STOP:
+            assert np.all(out == 0.0)
+            continue
+        box = qp.ik.box
+        assert np.all(out >= box.lo - 1e-12) and np.all(out <= box.hi + 1e-12)
+        G, h = damper_rows(qp.body, cloud, cfg)
+        if qp.relaxations > relaxed:  # held instead of retreating
+            h = np.maximum(h, RELAX_FLOOR * np.linalg.norm(G, axis=1))
+        assert (G @ out - h).max(initial=0.0) <= cfg.row_tolerance
+    assert solved > 50  # the solver path was exercised
+    assert qp.fallbacks == 0
+    if min_distance is not None:  # static, all outside d_s: q = 0 is feasible, no relaxing
+        assert qp.relaxations == 0
+
+
+def test_inside_the_safety_distance_the_arm_moves_away(kin: Kinematics, limits: JointLimits,
+                                                       ik_config: IkConfig) -> None:
+    cfg = QpConfig()
+    qp = QpController(kin, limits, ik_config, PERIOD, cfg)
+    q = np.array(kin.q)
+    qp.body.update(kin)
+    i = qp.body.links.index("panda_link4")
+    side = np.cross(qp.body.axis[i], [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    point = qp.body.center[i] + side * (qp.body.radius[i] + 0.02)  # d = 2 cm < d_s
+    cloud = ObstacleCloud(4)
+    cloud.set_points(point[None])
+    out = np.zeros(7)
+    assert qp.compute(kin, q, np.zeros(7), TaskRef(), cloud, out) is ControlStatus.OK
+    prox = qp.body.closest(point[None], 1)
+    speed = prox.normal[i, 0] @ kin.point_jacobian(kin.frame_id("panda_link4"),
+                                                    prox.point[i, 0]) @ out
+    expected = cfg.xi * (0.02 - cfg.d_safe) / (cfg.d_influence - cfg.d_safe)
+    assert speed <= expected + 1e-6 and speed < 0.0
+
+
+def test_an_approaching_obstacle_pushes_the_arm_away(kin: Kinematics, limits: JointLimits,
+                                                     ik_config: IkConfig) -> None:
+    """With the obstacle's velocity the damper demands retreat even outside d_s."""
+    cfg = QpConfig()
+    qp = QpController(kin, limits, ik_config, PERIOD, cfg)
+    q = np.array(kin.q)
+    p, _ = kin.tool_pose()
+    point = p + np.array([0.15, 0.0, 0.0])
+    cloud = ObstacleCloud(4)
+    cloud.set_points(point[None], np.array([[-0.5, 0.0, 0.0]]))  # coming at 0.5 m/s
+    out = np.zeros(7)
+    assert qp.compute(kin, q, np.zeros(7), TaskRef(), cloud, out) is ControlStatus.OK
+    J = kin.tool_jacobian()[:3]
+    assert (J @ out)[0] < -0.05
+
+
+def test_infeasible_retreat_is_relaxed_then_never_wild(kin: Kinematics, limits: JointLimits,
+                                                       ik_config: IkConfig) -> None:
+    """A box that allows almost no motion cannot retreat: hold (relax), or stop; never NaN."""
+    qp = QpController(kin, limits, ik_config, PERIOD, box=JointBoxConfig(accel_fraction=1e-9))
+    q = np.array(limits.q_max) - 1e-9  # every joint at its upper limit: hi = 0
+    q[3] = limits.q_max[3] - 1e-9
+    kin.update(q)
+    qp.body.update(kin)
+    pts = near_arm_cloud(np.random.default_rng(22), qp.body)
+    cloud = ObstacleCloud(256)
+    cloud.set_points(pts)
+    out = np.full(7, 9.0)
+    status = qp.compute(kin, q, np.zeros(7), TaskRef(np.array([0.2, 0, 0, 0, 0, 0])), cloud, out)
+    assert np.isfinite(out).all()
+    box = qp.ik.box
+    assert np.all(out >= box.lo - 1e-12) and np.all(out <= box.hi + 1e-12)
+    assert np.abs(out).max() < 1e-3
+    assert status is ControlStatus.OK or (qp.fallbacks == 1 and np.all(out == 0.0))
+
+
+def test_failed_solve_stops_and_is_counted(kin: Kinematics, limits: JointLimits,
+                                          ik_config: IkConfig) -> None:
+    qp = QpController(kin, limits, ik_config, PERIOD, QpConfig(max_iter=1, eps_abs=1e-14))
+    p, _ = kin.tool_pose()
+    cloud = ObstacleCloud(200)
+    cloud.set_points(sphere_points(p + np.array([0.12, 0.05, -0.05]), 0.04))
+    out = np.full(7, 1.0)
+    task = TaskRef(np.array([0.25, 0.1, -0.1, 0.0, 0.0, 0.0]), False)
+    status = qp.compute(kin, np.array(kin.q), np.zeros(7), task, cloud, out)
+    assert status is ControlStatus.FALLBACK_STOP
+    assert qp.fallbacks == 1 and np.all(out == 0.0)
+    assert qp.last_error is not None and "MAX_ITER" in qp.last_error.status
+
+
+def test_discrete_time_damper_condition_is_checked(kin: Kinematics, limits: JointLimits,
+                                                   ik_config: IkConfig) -> None:
+    with pytest.raises(ConfigError, match=r"qp\.xi.*must be below 1"):
+        QpController(kin, limits, ik_config, 0.3, QpConfig(xi=1.0))
+
+
+def test_safety_distance_must_be_inside_the_influence_distance() -> None:
+    with pytest.raises(ValueError, match="d_safe 0.4 m must be below d_influence 0.3 m"):
+        QpConfig(d_safe=0.4, d_influence=0.3)
