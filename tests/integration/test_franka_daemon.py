@@ -62,7 +62,7 @@ def _state(session, pred, timeout: float = 30.0) -> dict:  # type: ignore[no-unt
 
 def test_goal_reached_within_limits(daemon: Daemon, endpoint: str) -> None:
     with open_client_session(endpoint) as session:
-        st0 = _state(session, lambda s: s["mode"] == "idle")
+        st0 = _state(session, lambda s: s["mode"] == "idle" and s["stale_sensors"] == 0)
         goal = tuple(np.add(st0["ee_position"], (0.08, 0.10, -0.06)))
         send_goal(session, "skind", "panda", goal, goal_id="f1")
         st = _state(session, lambda s: s["goal_id"] == "f1" and s["mode"] == "reached")
@@ -78,7 +78,7 @@ def test_goal_reached_within_limits(daemon: Daemon, endpoint: str) -> None:
 
 def test_killed_sim_faults_and_recovers(daemon: Daemon, sim: FrankySim, endpoint: str) -> None:
     with open_client_session(endpoint) as session:
-        st0 = _state(session, lambda s: s["mode"] == "idle")
+        st0 = _state(session, lambda s: s["mode"] == "idle" and s["stale_sensors"] == 0)
         far = tuple(np.add(st0["ee_position"], (0.0, 0.25, -0.1)))
         send_goal(session, "skind", "panda", far, goal_id="f2")
         _state(session, lambda s: s["mode"] == "moving" and max(map(abs, s["dq"])) > 0.05)
@@ -93,7 +93,10 @@ def test_killed_sim_faults_and_recovers(daemon: Daemon, sim: FrankySim, endpoint
         sim.restart()
         reply = send_recover(session, "skind", "panda", timeout=60.0)
         assert reply.get("mode") == "idle"
-        st = _state(session, lambda s: s["mode"] == "idle" and s["fault"] is None)
+        st = _state(
+            session,
+            lambda s: s["mode"] == "idle" and s["fault"] is None and s["stale_sensors"] == 0,
+        )
         goal = tuple(np.add(st["ee_position"], (0.05, -0.05, 0.0)))
         send_goal(session, "skind", "panda", goal, goal_id="f3")
         st = _state(session, lambda s: s["goal_id"] == "f3" and s["mode"] == "reached")
