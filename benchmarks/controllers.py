@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from skind.config import IkConfig, RobotConfig
 from skind.control.base import Controller
@@ -42,16 +43,19 @@ class Cycle:
     velocities: FloatArray
 
 
-def sphere_cloud(rng: np.random.Generator, center: FloatArray, velocity: FloatArray,
-                 toward: FloatArray) -> tuple[FloatArray, FloatArray]:
+def sphere_cloud(
+    rng: np.random.Generator, center: FloatArray, velocity: FloatArray, toward: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """Up to 100 points on the sphere's half facing ``toward`` plus wall points: 162 in all."""
     dirs = rng.normal(size=(200, 3))
     dirs /= np.linalg.norm(dirs, axis=1)[:, None]
     facing = dirs[dirs @ (toward - center) > 0.0][:100]
     sphere = center + 0.08 * facing
-    wall = np.c_[np.full(N_POINTS - len(sphere), -0.6),
-                 rng.uniform(-0.6, 0.6, N_POINTS - len(sphere)),
-                 rng.uniform(0.05, 1.0, N_POINTS - len(sphere))]
+    wall = np.c_[
+        np.full(N_POINTS - len(sphere), -0.6),
+        rng.uniform(-0.6, 0.6, N_POINTS - len(sphere)),
+        rng.uniform(0.05, 1.0, N_POINTS - len(sphere)),
+    ]
     pts = np.vstack([sphere, wall])
     vel = np.zeros_like(pts)
     vel[: len(sphere)] = velocity
@@ -86,7 +90,7 @@ def record(robot: RobotConfig, cycles: int, seed: int) -> list[Cycle]:
     return seq
 
 
-def replay(kind: str, robot: RobotConfig, seq: list[Cycle]) -> tuple[FloatArray, FloatArray]:
+def replay(kind: str, robot: RobotConfig, seq: list[Cycle]) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Per-cycle compute() time (us) and, per cycle, whether the QP was solved."""
     kin = Kinematics(robot.urdf, robot.joints, robot.tool.link, robot.tool.xyz, robot.tool.rpy)
     body = BodyModel(kin)
@@ -132,9 +136,11 @@ def main() -> None:
     args = ap.parse_args()
     robot = RobotConfig()
     seq = record(robot, args.cycles, args.seed)
-    print(f"{args.cycles} cycles, {N_POINTS} points, "
-          f"{len(BodyModel(Kinematics(robot.urdf, robot.joints)).links)} capsules; "
-          f"numpy ufunc call p50 {reference_op_us():.2f} us")
+    print(
+        f"{args.cycles} cycles, {N_POINTS} points, "
+        f"{len(BodyModel(Kinematics(robot.urdf, robot.joints)).links)} capsules; "
+        f"numpy ufunc call p50 {reference_op_us():.2f} us"
+    )
     print(f"{'controller':<12}{'p50 us':>9}{'p99 us':>9}{'max us':>9}   notes")
     for kind in ("none", "qp", "flacco"):
         times, solved = replay(kind, robot, seq)
@@ -143,8 +149,11 @@ def main() -> None:
         if solved.any():
             s50, s99 = np.percentile(times[solved], [50, 99])
             n50 = np.percentile(times[~solved], 50) if (~solved).any() else float("nan")
-            note = (f"QP solved in {solved.mean():.0%} of cycles: those p50 {s50:.1f} / "
-                    f"p99 {s99:.1f} us, the others p50 {n50:.1f} us")
+            note = (
+                f"QP solved in {solved.mean():.0%} of cycles: those p50 {s50:.1f} / "
+                f"p99 {s99:.1f} us, the others p50 {n50:.1f} us (build + solve ~"
+                f"{s50 - n50:.0f} us)"
+            )
         print(f"{kind:<12}{p50:>9.1f}{p99:>9.1f}{times.max():>9.1f}   {note}")
 
 

@@ -264,6 +264,7 @@ class Daemon:
         self.t = st.t
         kin = c.kin
         kin.update(st.q)
+        c.body.update(kin)  # capsules now: the self-filter and the controller share them
         perception = c.perception
         if perception is not None:
             perception.update(st.t, kin)

@@ -77,7 +77,8 @@ class SoftProximity:
     the per-point ones, ``dd/dq = -wrench^T J`` with ``wrench = sum_o w_o [n_o; c_o x n_o]``.
 
     Attributes:
-        distance: (n_caps,) soft-minimum surface distance (m), ``+inf`` without points.
+        distance: (n_caps,) soft-minimum surface distance (m); ``+inf`` without points, for
+            capsules fixed to the base and for those skipped by the cutoff.
         nearest: (n_caps,) true minimum surface distance (m), ``+inf`` without points.
         wrench: (n_caps, 6) ``sum_o w_o [n_o; c_o x n_o]`` (unit normals toward the points,
             ``c_o`` the segment's closest point to ``o``, m), base frame.
@@ -102,13 +103,29 @@ class SoftProximity:
 #: The 6x8 matrix taking a capsule's weighted sums [S1 (3), S0, Szo (3), Sz] to its wrench
 #: [S1 - S0 m - Sz u; m x S1 + u x Szo]: flat positions of its entries that depend on the
 #: capsule's [m, u] (index into that six-vector, sign); the identity block is constant.
-_WMAP_POS = np.array(
-    [3, 11, 19, 7, 15, 23, 25, 26, 32, 34, 40, 41, 29, 30, 36, 38, 44, 45]
-)
+_WMAP_POS = np.array([3, 11, 19, 7, 15, 23, 25, 26, 32, 34, 40, 41, 29, 30, 36, 38, 44, 45])
 _WMAP_SRC = np.array([0, 1, 2, 3, 4, 5, 2, 1, 2, 0, 1, 0, 5, 4, 5, 3, 4, 3])
 _WMAP_SIGN = np.array(
-    [-1.0, -1.0, -1.0, -1.0, -1.0, -1.0, -1.0, 1.0, 1.0, -1.0, -1.0, 1.0,
-     -1.0, 1.0, 1.0, -1.0, -1.0, 1.0]
+    [
+        -1.0,
+        -1.0,
+        -1.0,
+        -1.0,
+        -1.0,
+        -1.0,
+        -1.0,
+        1.0,
+        1.0,
+        -1.0,
+        -1.0,
+        1.0,
+        -1.0,
+        1.0,
+        1.0,
+        -1.0,
+        -1.0,
+        1.0,
+    ]
 )
 
 
@@ -120,11 +137,15 @@ class BodyModel:
         config: capsule list, in link frames.
         capacity: the largest point cloud a query accepts.
 
+    Raises:
+        ValueError: a capsule's link is not a frame of the model (the message lists them).
+
     Attributes:
         n: number of capsules.
         links: link name of each capsule.
         joint: (n,) pinocchio joint that moves each capsule (0: fixed to the base).
         movable: (n,) True for capsules some joint moves (only those get avoidance rows).
+        fixed: (n,) the complement of ``movable`` (capsules on the base).
         radius: (n,) capsule radii (m).
         half_length: (n,) segment half-lengths (m).
         column_mask: (n, nv) 1.0 where joint ``j`` moves capsule ``i``, else 0.0.
@@ -173,6 +194,7 @@ class BodyModel:
         self._gmat = gmat
         self.joint = np.array(joints, dtype=np.int64)
         self.movable = self.joint != 0
+        self.fixed = ~self.movable
         self.radius = np.array([c.radius for c in cfg.capsules], dtype=float)
         self.column_mask = np.zeros((n, self.nv))
         for i, j in enumerate(joints):
@@ -199,17 +221,21 @@ class BodyModel:
         self._r = self.radius[:, None]
         self._buf_pts = np.zeros(5 * capacity)
         self._ones_n = -1
+        self._last = (np.zeros((n, 0)), np.zeros((n, 0)))
         self._buf_sq = np.zeros(3 * capacity)
         self._buf_m = np.zeros(2 * n * capacity)
         self._buf_d2 = np.zeros(n * capacity)
         self._buf_zc = np.zeros(n * capacity)
         self._buf_w = np.zeros(2 * n * capacity)
-        self._buf_v = np.zeros((capacity, 4))
+        self._buf_v = np.zeros(4 * capacity)
         self._rows = np.arange(n)
         self._prox: dict[int, Proximity] = {}
         self.soft = SoftProximity(n)
         self._tot = np.zeros(n)
         self._rmin = np.zeros(n)
+        self._keep = np.zeros(n, dtype=bool)
+        self._buf_dist = np.zeros(n * capacity)
+        self._wrench_k = np.zeros((n, 6))
         self._scale = np.zeros(n)
         self._sums = np.zeros((n, 2, 4))
         self._vsums = np.zeros((n, 2, 4))
@@ -217,6 +243,7 @@ class BodyModel:
         self._wrench_map[:, [0, 1, 2], [0, 1, 2]] = 1.0
         self._wmap_tmp = np.zeros((n, len(_WMAP_POS)))
         self._w = np.zeros((0, 6))
+        self._key = b""
         self._bind(kin)
 
     # -- per cycle ---------------------------------------------------------------------------
@@ -251,7 +278,15 @@ class BodyModel:
             self._views = list(zip(rots, poss, strict=True))
 
     def update(self, kin: Kinematics) -> None:
-        """Recompute the capsules in the base frame from ``kin`` (after ``kin.update``)."""
+        """Recompute the capsules in the base frame from ``kin`` (after ``kin.update``).
+
+        A no-op when ``kin`` still holds the joint positions of the previous call, so the loop
+        (for the self-filter) and the controller can both call it in one cycle.
+        """
+        key = kin.q.tobytes()
+        if key == self._key and kin.data is self._data:
+            return
+        self._key = key
         if kin.data is not self._data:
             self._bind(kin)
         if self._views is not None:
@@ -313,7 +348,21 @@ class BodyModel:
         d2 += z
         d2 *= zc  # zc (2 z - zc)
         np.subtract(m[:n], d2, out=d2)
+        self._last = (zc, d2)
         return zc, d2
+
+    @property
+    def last_projection(self) -> tuple[FloatArray, FloatArray]:
+        """``(zc, d2)`` of the last :meth:`project` (also run by every query), until the next.
+
+        :meth:`closest` with ``k > 1`` leaves ``+inf`` in ``d2`` at the points it picked and
+        :meth:`distances` turns ``d2`` into the surface distances; the other queries keep it.
+        """
+        return self._last
+
+    def feature_rows(self, N: int) -> FloatArray:
+        """(5, N) point features ``[x; y; z; 1; |o|^2]`` of the last :meth:`project` of N points."""
+        return self._buf_pts[: 5 * N].reshape(5, N)
 
     def distances(self, points: FloatArray) -> FloatArray:
         """Surface distance (m) of every point to every capsule: (n, N), negative inside.
@@ -404,16 +453,17 @@ class BodyModel:
             points: (N, 3) obstacle points (m), base frame.
             smoothing: smoothing length ``L`` (m) of the soft minimum.
             velocities: (N, 3) point velocities (m/s); None when they are all zero.
-            cutoff: when every capsule's soft distance is certainly at least this (its nearest
-                point at least ``cutoff + L log N`` away), only :attr:`SoftProximity.nearest`
-                is computed and ``distance`` is ``+inf`` (a shortcut for callers that ignore
-                capsules beyond ``cutoff``).
+            cutoff: capsules whose soft distance is certainly at least this (nearest point at
+                least ``cutoff + L log N`` away) are skipped: ``distance`` ``+inf``, ``wrench``
+                and ``rate`` 0 (for callers that ignore capsules beyond ``cutoff``). Capsules
+                fixed to the base are always skipped so (no joint moves them); ``nearest`` is
+                computed for every capsule.
 
         Returns:
             :attr:`soft` (see :class:`SoftProximity`), overwritten by the next call.
 
         """
-        soft, n, N = self.soft, self.n, len(points)
+        soft, N = self.soft, len(points)
         if N == 0:
             soft.distance[:] = np.inf
             soft.nearest[:] = np.inf
@@ -421,56 +471,69 @@ class BodyModel:
             soft.rate[:] = 0.0
             return soft
         zc, d2 = self.project(points)
-        dist = d2
-        np.maximum(d2, 1e-18, out=dist)  # the floor keeps a point on the axis finite
-        np.sqrt(dist, out=dist)  # r_o = |o - c_o|
-        rmin, near, tot = self._rmin, soft.nearest, self._tot
-        dist.min(axis=1, out=rmin)
+        rmin, near = self._rmin, soft.nearest
+        d2.min(axis=1, out=rmin)
+        np.maximum(rmin, 1e-18, out=rmin)  # the floor keeps a point on the axis finite
+        np.sqrt(rmin, out=rmin)
         np.subtract(rmin, self.radius, out=near)
-        if cutoff < np.inf and near.min() >= cutoff + smoothing * math.log(N):
-            soft.distance[:] = np.inf
-            soft.wrench[:] = 0.0
-            soft.rate[:] = 0.0
+        # the capsules worth the work: movable, and maybe within the cutoff
+        keep = self._keep
+        np.less(near, cutoff + smoothing * math.log(N), out=keep)
+        keep &= self.movable
+        idx = np.flatnonzero(keep)
+        k = len(idx)
+        soft.distance[:] = np.inf
+        soft.wrench[:] = 0.0
+        soft.rate[:] = 0.0
+        if k == 0:
             return soft
-        wts = self._buf_w[: 2 * n * N].reshape(n, 2, N)  # per capsule: [w'; w' zc]
+        dist = self._buf_dist[: k * N].reshape(k, N)
+        np.take(d2, idx, axis=0, out=dist)
+        np.maximum(dist, 1e-18, out=dist)
+        np.sqrt(dist, out=dist)  # r_o = |o - c_o|
+        wts = self._buf_w[: 2 * k * N].reshape(k, 2, N)  # per capsule: [w'; w' zc]
         w, wz = wts[:, 0], wts[:, 1]
-        np.subtract(rmin[:, None], dist, out=w)
+        np.subtract(rmin[idx][:, None], dist, out=w)
         w *= 1.0 / smoothing
         np.maximum(w, -60.0, out=w)  # exp into denormals is ~50x slower; e^-60 weighs nothing
         np.exp(w, out=w)  # softmax numerators, 1 at the nearest point
+        tot = self._tot[:k]
         w.sum(axis=1, out=tot)
         w /= dist  # w' = w / r_o turns o - c_o into the unit normal n_o
-        np.multiply(w, zc, out=wz)
-        flat = wts.reshape(2 * n, N)
-        sums = self._sums  # per capsule [sum w' o, sum w', sum w' zc o, sum w' zc]
-        np.matmul(flat, self._buf_pts[: 5 * N].reshape(5, N)[:4].T, out=sums.reshape(2 * n, 4))
+        np.take(zc, idx, axis=0, out=wz)
+        wz *= w
+        flat = wts.reshape(2 * k, N)
+        sums = self._sums[:k]  # per capsule [sum w' o, sum w', sum w' zc o, sum w' zc]
+        np.matmul(flat, self.feature_rows(N)[:4].T, out=sums.reshape(2 * k, 4))
         # wrench = [S1 - S0 m - Sz u; m x S1 + u x Szo] / sum w, one 6x8 matrix per capsule
-        gmat = self._wrench_map
-        np.multiply(self._mu[:, 0, _WMAP_SRC], _WMAP_SIGN, out=self._wmap_tmp)
-        gmat.reshape(n, 48)[:, _WMAP_POS] = self._wmap_tmp
-        wrench = soft.wrench
-        np.matmul(gmat, sums.reshape(n, 8, 1), out=wrench[:, :, None])
-        inv = self._scale
+        mu = self._mu[idx, 0]  # (k, 6): [m, u]
+        gmat = self._wrench_map[:k]
+        np.multiply(mu[:, _WMAP_SRC], _WMAP_SIGN, out=self._wmap_tmp[:k])
+        gmat.reshape(k, 48)[:, _WMAP_POS] = self._wmap_tmp[:k]
+        wk = self._wrench_k[:k]
+        np.matmul(gmat, sums.reshape(k, 8, 1), out=wk[:, :, None])
+        inv = self._scale[:k]
         np.reciprocal(tot, out=inv)
-        wrench *= inv[:, None]  # softmax normalisation
-        rate = soft.rate
-        if velocities is None:
-            rate[:] = 0.0
-        else:
+        wk *= inv[:, None]  # softmax normalisation
+        soft.wrench[idx] = wk
+        if velocities is not None:
             # sum w n·v = (sum w' o·v - m·(sum w' v) - u·(sum w' zc v)) / sum w
-            vb = self._buf_v[:N]
-            vb[:, :3] = velocities
-            np.einsum("ij,ij->i", points, velocities, out=vb[:, 3])
-            vs = self._vsums
-            np.matmul(flat, vb, out=vs.reshape(2 * n, 4))
-            np.einsum("ijk,ijk->i", self._mu.reshape(n, 2, 3), vs[:, :, :3], out=rate)
-            np.subtract(vs[:, 0, 3], rate, out=rate)
-            rate *= inv
+            vf = self._buf_v[: 4 * N].reshape(4, N)  # features [v; o·v]
+            vf[:3] = velocities.T
+            prod = self._buf_sq[: 3 * N].reshape(3, N)
+            np.multiply(self.feature_rows(N)[:3], vf[:3], out=prod)
+            np.add.reduce(prod, axis=0, out=vf[3])
+            vs = self._vsums[:k]
+            np.matmul(flat, vf.T, out=vs.reshape(2 * k, 4))
+            rk = np.einsum("ijk,ijk->i", mu.reshape(k, 2, 3), vs[:, :, :3])
+            np.subtract(vs[:, 0, 3], rk, out=rk)
+            rk *= inv
+            soft.rate[idx] = rk
         # soft minimum d_min - L log(sum e^{-(d - d_min)/L}), to the surface
-        dsoft = soft.distance
-        np.log(tot, out=dsoft)
-        dsoft *= -smoothing
-        dsoft += near
+        np.log(tot, out=tot)
+        tot *= -smoothing
+        tot += near[idx]
+        soft.distance[idx] = tot
         return soft
 
     def jacobian_rows(self, wrench: FloatArray, mask: FloatArray, out: FloatArray) -> FloatArray:

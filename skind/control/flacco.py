@@ -2,10 +2,10 @@
 
 * Magnitude: ``v(d) = V_max / (1 + exp((2 d/rho - 1) alpha))`` for ``d < rho``, clipped to 0 for
   ``d >= rho`` (the sigmoid alone never reaches 0). ``d`` is the capsule-surface distance.
-* End effector: over the points ``S`` within ``rho`` of the end-effector capsules, the repulsion
-  has the magnitude of the nearest one and the direction of ``sum_S v(d_o) (p_o - o)/|p_o - o|``
-  (``p_o``: the capsule's closest point to ``o``), i.e. away from the obstacles; it is added to the
-  linear part of the task: ``xdot_c = xdot_d + [V_rep; 0]``.
+* End effector: over the end-effector capsules and their points ``S`` within ``rho``, the
+  repulsion has the magnitude of the nearest point and the direction of
+  ``sum_S v(d_o) (p_o - o)/|p_o - o|`` (``p_o``: the capsule's closest point to ``o``), i.e. away
+  from the obstacles; it is added to the linear part of the task: ``xdot_c = xdot_d + [V_rep; 0]``.
 * Body: every movable capsule's nearest point gives the risk ``r = v(d)/V_max`` and
   ``s = J_c^T n r`` (``n`` toward the obstacle). A joint with ``s_i > 0`` (moving it brings the
   point closer) gets ``qdot_max_i = V_i (1 - r)``, one with ``s_i < 0`` gets
@@ -16,8 +16,9 @@
   critical first) and the task is redistributed over the others through the damped
   pseudoinverse of ``J W``; if too few joints remain, the task is scaled by the best factor
   ``s`` in [0, 1] met on the way. The secondary joint-centering velocity of the ``none``
-  controller is the initial null-space velocity. A final clip to the bounds only acts when even
-  the secondary motion alone cannot be kept inside them.
+  controller, clipped to the bounds, is the initial null-space velocity, so with no bound active
+  the command is the ``none`` command. A final clip to the bounds only acts when even the
+  secondary motion alone cannot be kept inside them.
 
 The obstacle-velocity "pivot" of the 2022 summary is not implemented (its exact form is not
 documented); obstacle velocities are ignored by this controller.
@@ -107,6 +108,11 @@ class FlaccoController:
         self.task_scale = 1.0
         self.saturated = 0
         self._rows = np.zeros((b.n, nv))
+        self._bound = np.zeros((b.n, nv))
+        self._d = np.zeros(b.n)
+        self._risk = np.zeros(b.n)
+        self._fixed_inf = np.where(b.movable, 0.0, np.inf)
+        self._rep_w = np.zeros(2 * len(self._ee) * b.capacity)
         self._xd = np.zeros(6)
         self._q0 = np.zeros(nv)
         self.fallbacks = 0
@@ -117,6 +123,18 @@ class FlaccoController:
         """``v(d)`` (m/s) with this controller's parameters."""
         c = self.config
         return flacco_magnitude(d, c.v_max, c.rho, c.alpha)
+
+    def _magnitude_into(self, d: FloatArray, out: FloatArray) -> FloatArray:
+        """``v(d)`` into ``out`` (same shape), without temporaries or warnings."""
+        c = self.config
+        np.multiply(d, 2.0 * c.alpha / c.rho, out=out)
+        out -= c.alpha
+        np.minimum(out, 700.0, out=out)  # exp(700) is finite: v is then ~0, not a warning
+        np.exp(out, out=out)
+        out += 1.0
+        np.divide(c.v_max, out, out=out)
+        np.copyto(out, 0.0, where=d >= c.rho)
+        return out
 
     def compute(
         self,
@@ -131,7 +149,6 @@ class FlaccoController:
         ik = self.ik
         J = ik.task_jacobian(kin, task)
         m = len(J)
-        lam = ik.damping_of(J)
         ik.box.update(q)
         lo, hi = self.lo, self.hi
         lo[:] = ik.box.lo
@@ -144,11 +161,19 @@ class FlaccoController:
         if cloud.n > 0:
             self._avoidance(kin, cloud, xd)
         q0 = ik.null_space_velocity(q, self._q0)
-        if not (np.isfinite(xd).all() and np.isfinite(J).all()):
+        np.minimum(q0, hi, out=q0)
+        np.maximum(q0, lo, out=q0)
+        # SNS, first pass: all joints free (this is the IK with the bounded secondary task)
+        if not ik.solve_task(J, xd, q0, out):
             out[:] = 0.0
             self.fallbacks += 1
             return ControlStatus.FALLBACK_STOP
-        self.task_scale, self.saturated = sns(J, xd, q0, lo, hi, lam, out)
+        if (out <= hi + SNS_TOLERANCE).all() and (out >= lo - SNS_TOLERANCE).all():
+            np.minimum(out, hi, out=out)
+            np.maximum(out, lo, out=out)
+            self.task_scale, self.saturated = 1.0, 0
+            return ControlStatus.OK
+        self.task_scale, self.saturated = sns(J, xd, q0, lo, hi, ik.damping, out)
         if not np.isfinite(out).all():
             out[:] = 0.0
             self.fallbacks += 1
@@ -161,52 +186,59 @@ class FlaccoController:
         body.update(kin)
         points = cloud.points[: cloud.n]
         prox = body.closest(points, 1)
-        d = np.where(body.movable, prox.distance[:, 0], np.inf)
+        d = self._d
+        np.add(prox.distance[:, 0], self._fixed_inf, out=d)
         dmin = float(d.min())
         self.min_distance = dmin if dmin < np.inf else None
         near = d < cfg.rho
-        self.active_constraints = int(np.count_nonzero(near))
-        if not near.any():
+        n_near = int(np.count_nonzero(near))
+        self.active_constraints = n_near
+        if n_near == 0:
             return
-        # body: joint-velocity bounds (Eqs. 8-10 with J^T)
-        risk = self.magnitude(d) / cfg.v_max
+        # body: joint-velocity bounds (Eqs. 8-10 with J^T): r = v(d)/V_max, s = J^T n r
+        risk = self._magnitude_into(d, self._risk)
+        risk *= 1.0 / cfg.v_max
         rows = body.approach_rows(prox.normal[:, 0], prox.point[:, 0], body.column_mask, self._rows)
-        bound = self._vj[None, :] * (1.0 - risk)[:, None]
+        bound = self._bound
+        np.multiply(self._vj, 1.0 - risk[:, None], out=bound)  # V_i (1 - r), inf when far
+        bound[~near] = np.inf
         tol = cfg.sign_tolerance
-        toward = (rows > tol) & near[:, None]
-        away = (rows < -tol) & near[:, None]
-        np.minimum(self.hi, np.where(toward, bound, np.inf).min(axis=0), out=self.hi)
-        np.maximum(self.lo, -np.where(away, bound, np.inf).min(axis=0), out=self.lo)
-        # end effector: aggregated repulsion
+        np.minimum(self.hi, np.where(rows > tol, bound, np.inf).min(axis=0), out=self.hi)
+        np.maximum(self.lo, -np.where(rows < -tol, bound, np.inf).min(axis=0), out=self.lo)
         if near[self._ee].any():
             self._repulsion(points)
             xd[:3] += self.repulsion
 
     def _repulsion(self, points: FloatArray) -> None:
-        """Set :attr:`repulsion` from the points within rho of the end-effector capsules."""
-        cfg, body, ee = self.config, self.body, self._ee
-        z, d2 = body.project(points)
-        surface = np.sqrt(np.maximum(d2[ee], 0.0)) - body.radius[ee][:, None]
-        nearest = np.argmin(surface, axis=0)  # nearest EE capsule of each point
-        cols = np.arange(len(points))
-        cap_of = ee[nearest]
-        dist = surface[nearest, cols]
-        inside = dist < cfg.rho
-        if not inside.any():
+        """Set :attr:`repulsion` from the points within rho of the end-effector capsules.
+
+        Direction: ``-sum v(d_o) n_o`` over the EE capsules and their points (``n_o`` toward the
+        point), i.e. away from the obstacles; magnitude: ``v`` of the nearest point. Uses the
+        body model's projection from :meth:`BodyModel.closest` (one point per capsule leaves it
+        intact).
+        """
+        body, ee = self.body, self._ee
+        zc, d2 = body.last_projection
+        N = len(points)
+        r = np.sqrt(np.maximum(d2[ee], 1e-18))  # (n_ee, N) to the segments
+        d = r - body.radius[ee][:, None]
+        wts = self._rep_w[: 2 * len(ee) * N].reshape(len(ee), 2, N)
+        v = self._magnitude_into(d, wts[:, 0])
+        vmag = float(v.max())  # the nearest point has the largest v
+        if vmag <= 0.0:
             return
-        caps = cap_of[inside]
-        h = body.half_length[caps]
-        zc = np.clip(z[caps, cols[inside]], -h, h)
-        c = body.center[caps] + zc[:, None] * body.axis[caps]
-        away = c - points[inside]
-        norm = np.linalg.norm(away, axis=1)
-        ok = norm > 1e-12
-        weights = self.magnitude(dist[inside])
-        total = (weights[ok, None] * away[ok] / norm[ok, None]).sum(axis=0)
+        v /= r  # v / |o - c| turns o - c into the unit normal
+        np.multiply(v, zc[ee], out=wts[:, 1])
+        sums = np.matmul(wts.reshape(2 * len(ee), N), body.feature_rows(N)[:4].T).reshape(
+            len(ee), 2, 4
+        )
+        # sum v n = S1 - S0 m - Sz u per capsule, summed over the EE capsules
+        total = (
+            sums[:, 0, :3] - sums[:, 0, 3:4] * body.center[ee] - sums[:, 1, 3:4] * body.axis[ee]
+        ).sum(axis=0)
         size = float(np.linalg.norm(total))
         if size > 1e-12:
-            vmag = float(self.magnitude(np.array(dist[inside].min())))
-            self.repulsion[:] = vmag * total / size
+            np.multiply(total, -vmag / size, out=self.repulsion)
 
 
 def sns(

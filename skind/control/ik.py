@@ -181,8 +181,9 @@ class IkController:
         return ControlStatus.OK
 
 
-def min_capsule_distance(body: BodyModel, cloud: ObstacleCloud, scratch: FloatArray
-                         ) -> float | None:
+def min_capsule_distance(
+    body: BodyModel, cloud: ObstacleCloud, scratch: FloatArray
+) -> float | None:
     """Smallest movable-capsule-to-point surface distance (m), None for an empty cloud.
 
     ``scratch`` is an (n_caps,) buffer.
@@ -190,6 +191,6 @@ def min_capsule_distance(body: BodyModel, cloud: ObstacleCloud, scratch: FloatAr
     if cloud.n == 0:
         return None
     body.nearest(cloud.points[: cloud.n], scratch)
-    scratch[~body.movable] = np.inf
+    np.copyto(scratch, np.inf, where=body.fixed)
     d = float(scratch.min())
     return d if d < np.inf else None

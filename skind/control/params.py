@@ -79,7 +79,7 @@ class JointBoxConfig(Model):
 class QpConfig(Model):
     """Controller ``qp``: velocity-damper QP around the ``none`` command (proxsuite)."""
 
-    #: influence distance d_i (m): pairs closer than this get a damper row.
+    #: influence distance d_i (m): a capsule whose soft distance is below it gets its damper row.
     d_influence: PositiveFloat = 0.30
     #: safety distance d_s (m, capsule surface to obstacle point) the damper never lets d cross.
     d_safe: PositiveFloat = 0.05

@@ -3,7 +3,7 @@
 Formulation (variables ``x = qdot``, 7)::
 
     minimise   1/2 (x - qdot_nom)^T (w J^T J + eps I) (x - qdot_nom)
-    subject to n^T J_c x <= xi (d - d_s)/(d_i - d_s) + n^T v_o   for every pair with d < d_i
+    subject to n^T J_c x <= xi (d - d_s)/(d_i - d_s) + n^T v_o   per movable capsule, d < d_i
                lo <= x <= hi                                       (JointVelocityBox)
 
 ``qdot_nom`` is exactly the ``none`` controller's command (damped IK toward the task twist plus
@@ -41,6 +41,8 @@ returned (:attr:`QpController.fallbacks`).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from proxsuite import proxqp
@@ -117,7 +119,6 @@ class QpController:
         #: damper rows: one per capsule (those of fixed capsules stay inactive)
         self.n_in = self.body.n
         self._gain = cfg.xi / (cfg.d_influence - cfg.d_safe)
-        self._fixed_rows = ~self.body.movable
         self._fixed_inf = np.where(self.body.movable, 0.0, np.inf)
         self._dfirst = np.zeros(self.body.n)
         self._C = np.zeros((self.n_in, nv))
@@ -125,6 +126,7 @@ class QpController:
         self._viol = np.zeros(self.n_in)
         self._norm = np.ones(self.n_in)
         self._inactive = np.zeros(self.n_in, dtype=bool)
+        self._dead = np.zeros(self.n_in, dtype=bool)
         self._H = np.zeros((nv, nv))
         self._Hdiag = self._H.reshape(-1)[:: nv + 1]
         self._g = np.zeros(nv)
@@ -142,8 +144,15 @@ class QpController:
         self._eps_primal_inf = float(st.eps_primal_inf)
         v_max = self.ik.box.v_max
         self._solver.init(
-            np.eye(nv), np.zeros(nv), None, None, self._C,
-            np.full(self.n_in, -np.inf), np.full(self.n_in, np.inf), -v_max, v_max,
+            np.eye(nv),
+            np.zeros(nv),
+            None,
+            None,
+            self._C,
+            np.full(self.n_in, -np.inf),
+            np.full(self.n_in, np.inf),
+            -v_max,
+            v_max,
         )
         self.solves = 0
         self.relaxations = 0
@@ -177,10 +186,9 @@ class QpController:
         soft = body.soft_closest(
             cloud.points[:N], cfg.smoothing, vel if vel.any() else None, cfg.d_influence
         )
-        d = soft.distance
+        d = soft.distance  # +inf for capsules fixed to the base or beyond d_i
         inactive = self._inactive
         np.greater_equal(d, cfg.d_influence, out=inactive)
-        inactive |= self._fixed_rows
         n_active = self.n_in - int(np.count_nonzero(inactive))
         self.active_constraints = n_active
         np.add(soft.nearest, self._fixed_inf, out=self._dfirst)
@@ -212,9 +220,9 @@ class QpController:
         C[self._inactive] = 0.0
         np.einsum("ij,ij->i", C, C, out=norm)
         np.sqrt(norm, out=norm)
-        dead = norm < 1e-6
-        norm[dead] = 1.0
-        u[dead] = np.inf
+        dead = np.less(norm, 1e-6, out=self._dead)
+        np.copyto(norm, 1.0, where=dead)
+        np.copyto(u, np.inf, where=dead)
         C /= norm[:, None]
         u /= norm
         J = self.ik.jacobian
@@ -268,7 +276,7 @@ class QpController:
         if res.info.status != _SOLVED:
             return False
         x = res.x
-        if not np.isfinite(x).all():
+        if not math.isfinite(np.add.reduce(x)):
             return False
         box = self.ik.box
         np.minimum(x, box.hi, out=out)

@@ -13,7 +13,7 @@ from skind.control.body import BodyModel
 from skind.control.params import PANDA_CAPSULES, BodyConfig, CapsuleConfig
 from skind.kinematics import Kinematics, rpy_matrix
 from skind.types import FloatArray
-from tests.avoidance.conftest import random_q
+from tests.avoidance.conftest import random_q, sphere_points
 
 
 def segment_closest(p: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
@@ -170,8 +170,9 @@ def test_approach_rows_match_kinematics_point_jacobian(kin: Kinematics) -> None:
         np.testing.assert_allclose(rows[i], prox.normal[i, 0] @ Jp, atol=1e-12)
 
 
-def brute_soft(body: BodyModel, pts: FloatArray, vel: FloatArray, length: float, i: int
-               ) -> tuple[float, float, FloatArray, float]:
+def brute_soft(
+    body: BodyModel, pts: FloatArray, vel: FloatArray, length: float, i: int
+) -> tuple[float, float, FloatArray, float]:
     """Soft minimum, nearest distance, wrench and rate of capsule i, point by point."""
     a, b = body.a[i], body.b[i]
     cs = np.array([segment_closest(p, a, b) for p in pts])
@@ -198,6 +199,10 @@ def test_soft_minimum_matches_its_definition(kin: Kinematics, limits: JointLimit
         soft = body.soft_closest(pts, length, vel)
         for i in range(body.n):
             ds, dn, wrench, rate = brute_soft(body, pts, vel, length, i)
+            assert soft.nearest[i] == pytest.approx(dn, abs=1e-10)
+            if not body.movable[i]:  # no joint moves it: skipped
+                assert soft.distance[i] == np.inf and np.all(soft.wrench[i] == 0.0)
+                continue
             assert soft.distance[i] == pytest.approx(ds, abs=1e-10)
             assert soft.nearest[i] == pytest.approx(dn, abs=1e-10)
             np.testing.assert_allclose(soft.wrench[i], wrench, atol=1e-10)
@@ -206,8 +211,9 @@ def test_soft_minimum_matches_its_definition(kin: Kinematics, limits: JointLimit
         assert np.all(body.soft_closest(pts, length).rate == 0.0)
 
 
-def test_soft_rows_are_minus_the_soft_distance_gradient(kin: Kinematics,
-                                                        limits: JointLimits) -> None:
+def test_soft_rows_are_minus_the_soft_distance_gradient(
+    kin: Kinematics, limits: JointLimits
+) -> None:
     rng = np.random.default_rng(8)
     body = BodyModel(kin)
     h, length = 1e-6, 0.003
@@ -218,7 +224,8 @@ def test_soft_rows_are_minus_the_soft_distance_gradient(kin: Kinematics,
         pts = rng.normal([0.3, 0.0, 0.5], 0.3, size=(120, 3))
         rows = np.zeros((body.n, 7))
         body.jacobian_rows(body.soft_closest(pts, length).wrench, body.column_mask, rows)
-        grad = np.zeros((body.n, 7))
+        mov = body.movable
+        grad = np.zeros((int(mov.sum()), 7))
         for j in range(7):
             vals = []
             for sign in (1.0, -1.0):
@@ -226,10 +233,24 @@ def test_soft_rows_are_minus_the_soft_distance_gradient(kin: Kinematics,
                 qq[j] += sign * h
                 kin.update(qq)
                 body.update(kin)
-                vals.append(body.soft_closest(pts, length).distance.copy())
+                vals.append(body.soft_closest(pts, length).distance[mov].copy())
             grad[:, j] = (vals[0] - vals[1]) / (2 * h)
         kin.update(q)
-        np.testing.assert_allclose(rows[body.movable], -grad[body.movable], atol=1e-6)
+        np.testing.assert_allclose(rows[mov], -grad, atol=1e-6)
+
+
+def test_soft_cutoff_skips_only_capsules_certainly_beyond_it(kin: Kinematics) -> None:
+    body = BodyModel(kin)
+    body.update(kin)
+    pts = sphere_points(body.center[8] + np.array([0.0, 0.0, 0.25]), 0.05)
+    full = body.soft_closest(pts, 0.003)
+    dist, near = full.distance.copy(), full.nearest.copy()
+    cut = body.soft_closest(pts, 0.003, cutoff=0.3)
+    skipped = np.isinf(cut.distance)
+    assert skipped.any() and not skipped[body.movable].all()
+    assert np.all(dist[skipped] >= 0.3)  # nothing within the cutoff was dropped
+    np.testing.assert_allclose(cut.distance[~skipped], dist[~skipped], atol=1e-12)
+    np.testing.assert_allclose(cut.nearest, near, atol=1e-12)
 
 
 def test_soft_minimum_of_one_point_is_the_true_distance(kin: Kinematics) -> None:
@@ -238,7 +259,8 @@ def test_soft_minimum_of_one_point_is_the_true_distance(kin: Kinematics) -> None
     p = np.array([[0.5, 0.2, 0.6]])
     soft = body.soft_closest(p, 0.003)
     prox = body.closest(p, 1)
-    np.testing.assert_allclose(soft.distance, prox.distance[:, 0], atol=1e-12)
+    mov = body.movable
+    np.testing.assert_allclose(soft.distance[mov], prox.distance[mov, 0], atol=1e-12)
     rows_soft, rows_hard = np.zeros((body.n, 7)), np.zeros((body.n, 7))
     body.jacobian_rows(soft.wrench, body.column_mask, rows_soft)
     body.approach_rows(prox.normal[:, 0], prox.point[:, 0], body.column_mask, rows_hard)
@@ -262,7 +284,7 @@ def test_soft_normal_does_not_jump_when_the_nearest_point_changes(kin: Kinematic
 
 def test_unknown_capsule_link_names_the_known_ones(kin: Kinematics) -> None:
     cfg = BodyConfig(capsules=(CapsuleConfig(link="nope", a=(0, 0, 0), b=(0, 0, 1), radius=0.1),))
-    with pytest.raises(ValueError, match="'nope'.*panda_link3"):
+    with pytest.raises(ValueError, match=r"'nope'.*panda_link3"):
         BodyModel(kin, cfg)
 
 
@@ -311,12 +333,12 @@ def _collision_pieces(urdf: str) -> list[tuple[str, FloatArray]]:
         axis = joint.find("axis")
         limit = joint.find("limit")
         assert origin is not None and axis is not None and limit is not None
-        xyz = np.array([float(v) for v in origin.attrib["xyz"].split()])
+        offset = np.array([float(v) for v in origin.attrib["xyz"].split()])
         rot = rpy_matrix([float(v) for v in origin.attrib["rpy"].split()])
         ax = np.array([float(v) for v in axis.attrib["xyz"].split()])
         verts = meshes[child.attrib["link"]][0]
         for s in (float(limit.attrib["lower"]), float(limit.attrib["upper"])):
-            pieces.append(("panda_hand", verts @ rot.T + xyz + s * ax))
+            pieces.append(("panda_hand", verts @ rot.T + offset + s * ax))
     return pieces
 
 
@@ -380,3 +402,23 @@ def test_capsule_distance_never_exceeds_pybullet_distance(
         assert checked > 100
     finally:
         pb.disconnect(physicsClientId=client)
+
+
+def test_update_follows_the_kinematics_and_skips_repeats(
+    kin: Kinematics, limits: JointLimits
+) -> None:
+    body = BodyModel(kin)
+    body.update(kin)
+    a0 = body.a.copy()
+    body.update(kin)  # same joints: nothing changes
+    np.testing.assert_array_equal(body.a, a0)
+    q = random_q(np.random.default_rng(9), limits)
+    kin.update(q)
+    body.update(kin)
+    p, R = kin.frame_pose(kin.frame_id(PANDA_CAPSULES[5].link))
+    np.testing.assert_allclose(body.a[5], R @ np.array(PANDA_CAPSULES[5].a) + p, atol=1e-12)
+    other = Kinematics(kin.urdf_path, kin.joint_names)  # another data object: rebinds
+    other.update(q * 0.5)
+    body.update(other)
+    p, R = other.frame_pose(other.frame_id(PANDA_CAPSULES[5].link))
+    np.testing.assert_allclose(body.a[5], R @ np.array(PANDA_CAPSULES[5].a) + p, atol=1e-12)

@@ -30,8 +30,9 @@ class Run:
     fallbacks: int
 
 
-def simulate(kind: str, robot: RobotConfig, goal: FloatArray, center: FloatArray,
-             duration: float = 5.0) -> Run:
+def simulate(
+    kind: str, robot: RobotConfig, goal: FloatArray, center: FloatArray, duration: float = 5.0
+) -> Run:
     kin = Kinematics(robot.urdf, robot.joints, robot.tool.link, robot.tool.xyz, robot.tool.rpy)
     q = np.array(robot.q_home)
     kin.update(q)
@@ -58,8 +59,13 @@ def simulate(kind: str, robot: RobotConfig, goal: FloatArray, center: FloatArray
         q = q + PERIOD * out
     kin.update(q)
     p, _ = kin.tool_pose()
-    return Run(clearance, reached, float(np.linalg.norm(goal - p)), float(np.linalg.norm(out)),
-               ctrl.fallbacks)
+    return Run(
+        clearance,
+        reached,
+        float(np.linalg.norm(goal - p)),
+        float(np.linalg.norm(out)),
+        ctrl.fallbacks,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -71,8 +77,9 @@ def scene(robot: RobotConfig) -> tuple[FloatArray, FloatArray]:
     return p0, goal
 
 
-def test_none_goes_through_the_obstacle(robot: RobotConfig, scene: tuple[FloatArray, FloatArray]
-                                        ) -> None:
+def test_none_goes_through_the_obstacle(
+    robot: RobotConfig, scene: tuple[FloatArray, FloatArray]
+) -> None:
     p0, goal = scene
     run = simulate("none", robot, goal, p0 + np.array([0.0, 0.25, -0.05]))
     assert run.min_clearance < 0.0 and run.reached
@@ -90,8 +97,9 @@ def test_qp_goes_around_and_keeps_the_safety_distance(
     assert run.fallbacks == 0
 
 
-def test_qp_stops_short_of_a_blocked_goal(robot: RobotConfig,
-                                          scene: tuple[FloatArray, FloatArray]) -> None:
+def test_qp_stops_short_of_a_blocked_goal(
+    robot: RobotConfig, scene: tuple[FloatArray, FloatArray]
+) -> None:
     p0, _ = scene
     center = p0 + np.array([0.0, 0.25, -0.05])
     run = simulate("qp", robot, center, center, duration=4.0)  # the goal is the sphere's centre

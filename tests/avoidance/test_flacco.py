@@ -108,8 +108,9 @@ def test_bounds_tighten_only_for_joints_moving_toward_the_obstacle(
     assert touched > 20 and untouched > 20  # both cases occurred
 
 
-def test_far_obstacle_gives_the_full_speed_bounds(kin: Kinematics, limits: JointLimits,
-                                                  ik_config: IkConfig) -> None:
+def test_far_obstacle_gives_the_full_speed_bounds(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
     ctrl = FlaccoController(kin, limits, ik_config, PERIOD)
     cloud = ObstacleCloud(4)
     cloud.set_points(np.array([[1.5, 1.5, 1.5]]))
@@ -120,8 +121,9 @@ def test_far_obstacle_gives_the_full_speed_bounds(kin: Kinematics, limits: Joint
     assert ctrl.active_constraints == 0 and np.all(ctrl.repulsion == 0.0)
 
 
-def test_an_extra_farther_obstacle_never_loosens_a_bound(kin: Kinematics, limits: JointLimits,
-                                                         ik_config: IkConfig) -> None:
+def test_an_extra_farther_obstacle_never_loosens_a_bound(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
     ctrl = FlaccoController(kin, limits, ik_config, PERIOD)
     rng = np.random.default_rng(32)
     out = np.zeros(7)
@@ -158,8 +160,9 @@ def test_end_effector_repulsion_points_away_from_the_obstacle(
     assert rep @ (center - p) < 0.0  # away from the obstacle
     ee = [i for i, link in enumerate(ctrl.body.links) if link == "panda_hand"]
     d = ctrl.body.distances(cloud.valid_points)[ee].min()
-    assert np.linalg.norm(rep) == pytest.approx(float(flacco_magnitude(np.array(d), V, RHO,
-                                                                       ALPHA)), rel=1e-6)
+    assert np.linalg.norm(rep) == pytest.approx(
+        float(flacco_magnitude(np.array(d), V, RHO, ALPHA)), rel=1e-6
+    )
 
 
 def test_without_obstacles_flacco_equals_none_away_from_limits(
@@ -182,7 +185,31 @@ def test_without_obstacles_flacco_equals_none_away_from_limits(
     assert checked > 10
 
 
-def test_unknown_end_effector_links_are_refused(kin: Kinematics, limits: JointLimits,
-                                                ik_config: IkConfig) -> None:
+def test_unknown_end_effector_links_are_refused(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
     with pytest.raises(ValueError, match=r"\['gripper'\].*panda_hand"):
         FlaccoController(kin, limits, ik_config, PERIOD, FlaccoConfig(ee_links=("gripper",)))
+
+
+def test_random_inputs_never_nan_and_stay_in_bounds(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
+    ctrl = FlaccoController(kin, limits, ik_config, PERIOD)
+    rng = np.random.default_rng(35)
+    cloud = ObstacleCloud(256)
+    out = np.zeros(7)
+    for _ in range(100):
+        q = random_q(rng, limits, inset=0.0)
+        kin.update(q)
+        ctrl.body.update(kin)
+        caps = rng.integers(1, ctrl.body.n, 162)
+        pts = ctrl.body.center[caps] + rng.normal(0.0, 0.2, (162, 3))
+        cloud.set_points(pts)
+        task = TaskRef(
+            np.r_[rng.uniform(-0.25, 0.25, 3), rng.uniform(-0.5, 0.5, 3)], bool(rng.random() < 0.5)
+        )
+        assert ctrl.compute(kin, q, np.zeros(7), task, cloud, out) is ControlStatus.OK
+        assert np.isfinite(out).all()
+        assert np.all(out >= ctrl.lo - 1e-12) and np.all(out <= ctrl.hi + 1e-12)
+        assert 0.0 <= ctrl.task_scale <= 1.0

@@ -23,8 +23,13 @@ def random_task(rng: np.random.Generator) -> TaskRef:
     return TaskRef(xdot, bool(rng.random() < 0.5))
 
 
-def near_arm_cloud(rng: np.random.Generator, body: BodyModel, n: int = 162,
-                   self_filter: bool = True, min_distance: float | None = None) -> FloatArray:
+def near_arm_cloud(
+    rng: np.random.Generator,
+    body: BodyModel,
+    n: int = 162,
+    self_filter: bool = True,
+    min_distance: float | None = None,
+) -> FloatArray:
     """Points scattered around the capsules, many inside the safety distance.
 
     With ``self_filter`` the points inside a capsule are dropped, as the skin's self-filter
@@ -44,8 +49,9 @@ def near_arm_cloud(rng: np.random.Generator, body: BodyModel, n: int = 162,
     return np.asarray(pts)
 
 
-def damper_rows(body: BodyModel, cloud: ObstacleCloud, cfg: QpConfig
-                ) -> tuple[FloatArray, FloatArray]:
+def damper_rows(
+    body: BodyModel, cloud: ObstacleCloud, cfg: QpConfig
+) -> tuple[FloatArray, FloatArray]:
     """The damper rows and bounds of the active capsules, from the soft-minimum distance."""
     pts, vel = cloud.points[: cloud.n], cloud.velocities[: cloud.n]
     soft = body.soft_closest(pts, cfg.smoothing, vel)
@@ -57,8 +63,9 @@ def damper_rows(body: BodyModel, cloud: ObstacleCloud, cfg: QpConfig
     return rows[keep], rhs[keep]
 
 
-def test_without_obstacles_qp_equals_none(kin: Kinematics, limits: JointLimits,
-                                          ik_config: IkConfig) -> None:
+def test_without_obstacles_qp_equals_none(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
     qp = QpController(kin, limits, ik_config, PERIOD)
     ik = IkController(limits, ik_config, PERIOD)
     rng = np.random.default_rng(20)
@@ -77,8 +84,9 @@ def test_without_obstacles_qp_equals_none(kin: Kinematics, limits: JointLimits,
     assert qp.solves == 0
 
 
-def test_non_binding_dampers_leave_the_command_unchanged(kin: Kinematics, limits: JointLimits,
-                                                         ik_config: IkConfig) -> None:
+def test_non_binding_dampers_leave_the_command_unchanged(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
     """An obstacle within d_i the nominal motion is not approaching: still the ``none`` command."""
     qp = QpController(kin, limits, ik_config, PERIOD)
     ik = IkController(limits, ik_config, PERIOD)
@@ -94,8 +102,9 @@ def test_non_binding_dampers_leave_the_command_unchanged(kin: Kinematics, limits
     np.testing.assert_allclose(b, a, atol=1e-12)
 
 
-def test_solution_is_the_optimum_of_the_stated_qp(kin: Kinematics, limits: JointLimits,
-                                                  ik_config: IkConfig) -> None:
+def test_solution_is_the_optimum_of_the_stated_qp(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
     """The proxsuite result matches an independent solve of the same problem (scipy SLSQP)."""
     optimize = pytest.importorskip("scipy.optimize")
     cfg = QpConfig()
@@ -114,22 +123,29 @@ def test_solution_is_the_optimum_of_the_stated_qp(kin: Kinematics, limits: Joint
     x0 = qp.nominal.copy()
     assert (G @ x0 - h).max() > 1e-3  # the nominal command really violates a damper
     res = optimize.minimize(
-        lambda x: 0.5 * (x - x0) @ H @ (x - x0), np.zeros(7),
+        lambda x: 0.5 * (x - x0) @ H @ (x - x0),
+        np.zeros(7),
         jac=lambda x: H @ (x - x0),
         constraints=[{"type": "ineq", "fun": lambda x: h - G @ x, "jac": lambda x: -G}],
         bounds=list(zip(qp.ik.box.lo, qp.ik.box.hi, strict=True)),
-        method="SLSQP", options={"ftol": 1e-14, "maxiter": 500},
+        method="SLSQP",
+        options={"ftol": 1e-14, "maxiter": 500},
     )
     assert res.success
     np.testing.assert_allclose(out, res.x, atol=1e-4)
     assert (G @ out - h).max() <= 1e-6
 
 
-@pytest.mark.parametrize(("self_filter", "min_distance"),
-                         [(True, None), (False, None), (True, 0.055)])
-def test_random_inputs_never_nan_and_respect_every_bound(kin: Kinematics, limits: JointLimits,
-                                                         ik_config: IkConfig, self_filter: bool,
-                                                         min_distance: float | None) -> None:
+@pytest.mark.parametrize(
+    ("self_filter", "min_distance"), [(True, None), (False, None), (True, 0.055)]
+)
+def test_random_inputs_never_nan_and_respect_every_bound(
+    kin: Kinematics,
+    limits: JointLimits,
+    ik_config: IkConfig,
+    self_filter: bool,
+    min_distance: float | None,
+) -> None:
     """Random q, task and clouds near the arm (inside d_s, or even inside the body)."""
     cfg = QpConfig()
     qp = QpController(kin, limits, ik_config, PERIOD, cfg)
@@ -165,8 +181,9 @@ def test_random_inputs_never_nan_and_respect_every_bound(kin: Kinematics, limits
         assert qp.relaxations == 0
 
 
-def test_inside_the_safety_distance_the_arm_moves_away(kin: Kinematics, limits: JointLimits,
-                                                       ik_config: IkConfig) -> None:
+def test_inside_the_safety_distance_the_arm_moves_away(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
     cfg = QpConfig()
     qp = QpController(kin, limits, ik_config, PERIOD, cfg)
     q = np.array(kin.q)
@@ -180,14 +197,16 @@ def test_inside_the_safety_distance_the_arm_moves_away(kin: Kinematics, limits: 
     out = np.zeros(7)
     assert qp.compute(kin, q, np.zeros(7), TaskRef(), cloud, out) is ControlStatus.OK
     prox = qp.body.closest(point[None], 1)
-    speed = prox.normal[i, 0] @ kin.point_jacobian(kin.frame_id("panda_link4"),
-                                                    prox.point[i, 0]) @ out
+    speed = (
+        prox.normal[i, 0] @ kin.point_jacobian(kin.frame_id("panda_link4"), prox.point[i, 0]) @ out
+    )
     expected = cfg.xi * (0.02 - cfg.d_safe) / (cfg.d_influence - cfg.d_safe)
     assert speed <= expected + 1e-6 and speed < 0.0
 
 
-def test_an_approaching_obstacle_pushes_the_arm_away(kin: Kinematics, limits: JointLimits,
-                                                     ik_config: IkConfig) -> None:
+def test_an_approaching_obstacle_pushes_the_arm_away(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
     """With the obstacle's velocity the damper demands retreat even outside d_s."""
     cfg = QpConfig()
     qp = QpController(kin, limits, ik_config, PERIOD, cfg)
@@ -202,8 +221,9 @@ def test_an_approaching_obstacle_pushes_the_arm_away(kin: Kinematics, limits: Jo
     assert (J @ out)[0] < -0.05
 
 
-def test_infeasible_retreat_is_relaxed_then_never_wild(kin: Kinematics, limits: JointLimits,
-                                                       ik_config: IkConfig) -> None:
+def test_infeasible_retreat_is_relaxed_then_never_wild(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
     """A box that allows almost no motion cannot retreat: hold (relax), or stop; never NaN."""
     qp = QpController(kin, limits, ik_config, PERIOD, box=JointBoxConfig(accel_fraction=1e-9))
     q = np.array(limits.q_max) - 1e-9  # every joint at its upper limit: hi = 0
@@ -222,8 +242,9 @@ def test_infeasible_retreat_is_relaxed_then_never_wild(kin: Kinematics, limits: 
     assert status is ControlStatus.OK or (qp.fallbacks == 1 and np.all(out == 0.0))
 
 
-def test_failed_solve_stops_and_is_counted(kin: Kinematics, limits: JointLimits,
-                                          ik_config: IkConfig) -> None:
+def test_failed_solve_stops_and_is_counted(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
     qp = QpController(kin, limits, ik_config, PERIOD, QpConfig(max_iter=1, eps_abs=1e-14))
     p, _ = kin.tool_pose()
     cloud = ObstacleCloud(200)
@@ -236,12 +257,13 @@ def test_failed_solve_stops_and_is_counted(kin: Kinematics, limits: JointLimits,
     assert qp.last_error is not None and "MAX_ITER" in qp.last_error.status
 
 
-def test_discrete_time_damper_condition_is_checked(kin: Kinematics, limits: JointLimits,
-                                                   ik_config: IkConfig) -> None:
+def test_discrete_time_damper_condition_is_checked(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
     with pytest.raises(ConfigError, match=r"qp\.xi.*must be below 1"):
         QpController(kin, limits, ik_config, 0.3, QpConfig(xi=1.0))
 
 
 def test_safety_distance_must_be_inside_the_influence_distance() -> None:
-    with pytest.raises(ValueError, match="d_safe 0.4 m must be below d_influence 0.3 m"):
+    with pytest.raises(ValueError, match=r"d_safe 0\.4 m must be below d_influence 0\.3 m"):
         QpConfig(d_safe=0.4, d_influence=0.3)
