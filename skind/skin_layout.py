@@ -246,18 +246,17 @@ def _ring(
     )
 
 
-#: 162 sensors in 15 rings on links 1..7 (thesis §3.2.2: rings in cylindrical coordinates; the
-#: seed's simulation also had 162). Each ring's centre offset (x0, y0) and radius r were fitted so
-#: that every sensor sits 4-22 mm outside its link's pybullet collision hull along its beam, and
-#: the arcs leave out the directions in which a sensor (or a beam 3° off its axis) would see the
-#: arm's own body in the ready pose ``q_home``; tests/skin/test_layout.py re-checks both by ray
-#: casting. 12-sensor rings are two units of 6, the others one unit each: 26 units, 54 PROX
-#: banks, 2,700 PROX frames/s. Links 1-3 are on bus ``skin0`` (13 units, 81 sensors), links 4-7
-#: on ``skin1`` (13 units, 81 sensors): with 130-bit frames each carries 1,480 frames/s, a load
-#: of 19.2 %, and 53.0 % with every unit streaming IMU frames for calibration; one bus would
-#: carry 38.5 %, but 106 % while calibrating.
+#: 150 sensors in 14 rings on links 1..7 (thesis §3.2.2: rings in cylindrical coordinates), plus
+#: 12 on the hand (DEFAULT_UNITS): 162 in all, as in the seed's simulation. Each ring's centre
+#: offset (x0, y0) and radius r were fitted so that every sensor sits 4-22 mm outside its link's
+#: pybullet collision hull along its beam, and the arcs leave out the directions in which a
+#: sensor (or a beam 3° off its axis) would see the arm's own body in the ready pose ``q_home``;
+#: tests/skin/test_layout.py re-checks both by ray casting. 12-sensor rings are two units of 6,
+#: the others one unit each; the hand has three units of 4: 27 units, 56 PROX banks, 2,800 PROX
+#: frames/s. Links 1-3 are on bus ``skin0`` (11 units, 69 sensors), links 4-7 and the hand on
+#: ``skin1`` (16 units, 93 sensors): 16.4 % and 23.5 % load with 130-bit frames, under 70 % even
+#: with every unit streaming IMU frames for calibration.
 DEFAULT_RINGS: tuple[RingSpec, ...] = (
-    _ring(1, "skin0", 12, z=-0.175, r=0.066, arc_deg=(0, 360), y0=-0.005),
     _ring(1, "skin0", 12, z=-0.130, r=0.076, arc_deg=(0, 360), y0=-0.010),
     _ring(2, "skin0", 12, z=0.170, r=0.066, arc_deg=(30, 345), y0=0.005, frame_rpy=_ALONG_MINUS_Y),
     _ring(2, "skin0", 12, z=0.120, r=0.076, arc_deg=(30, 345), x0=0.005, y0=0.015,
@@ -278,6 +277,30 @@ DEFAULT_RINGS: tuple[RingSpec, ...] = (
     # below the hand, whose hull reaches down to z = 0.081 m in link 7's frame
     _ring(7, "skin1", 12, z=0.066, r=0.056, arc_deg=(160, 375), x0=0.005, y0=-0.005),
 )
+_H = math.pi / 2
+
+
+def _hand_unit(uid: int, sensors: tuple[SensorMount, ...]) -> UnitConfig:
+    return UnitConfig(
+        id=uid, bus="skin1", link="panda_hand", mount=PoseMount(xyz=(0.0, 0.0, 0.0)),
+        sensors=sensors,
+    )
+
+
+#: 12 sensors on the hand (panda_hand frame: x across the palm, y along the finger travel, z
+#: towards the fingertips): 4 looking forward (+x), 2 out of each end of the hand (+-y), 4
+#: towards the fingertips (+z) just outside the fingers' travel (backward-looking ones would see
+#: the wrist). Without them the hand and the space in front of the
+#: fingertips, where most contacts happen, would be blind.
+DEFAULT_UNITS: tuple[UnitConfig, ...] = (
+    _hand_unit(100, tuple(SensorMount(xyz=(0.040, y, 0.035), rpy=(0.0, _H, 0.0))
+                          for y in (-0.075, -0.025, 0.025, 0.075))),
+    _hand_unit(101, tuple(SensorMount(xyz=(x, s * 0.106, 0.035), rpy=(-s * _H, 0.0, 0.0))
+                          for s in (-1.0, 1.0) for x in (-0.02, 0.02))),
+    _hand_unit(102, tuple(SensorMount(xyz=(x, y, 0.075))
+                          for x in (-0.02, 0.02) for y in (-0.085, 0.085))),
+)
+
 DEFAULT_BUSES: tuple[SkinBus, ...] = (
     SkinBus(name="skin0", channel="skin0"),
     SkinBus(name="skin1", channel="skin1"),
@@ -291,7 +314,7 @@ class SkinConfig(Model):
     sensor: SensorParams = SensorParams()
     rates: SkinRates = SkinRates()
     rings: tuple[RingSpec, ...] = DEFAULT_RINGS
-    units: tuple[UnitConfig, ...] = ()
+    units: tuple[UnitConfig, ...] = DEFAULT_UNITS
     #: a reading is unknown this long after the receive time of its frame (s; 3 PROX periods).
     stale_after: PositiveFloat = 0.060
     #: drop points below this height (m, base frame); None keeps them (algorithms.md: 0.04 m).
