@@ -1,15 +1,17 @@
 """Skin perception benchmark: localization of 162 sensors per cycle, and the emulated skin's cost.
 
-    PYTHONPATH=. python benchmarks/localization.py [--cycles N] [--gc]
+    PYTHONPATH=. python benchmarks/localization.py [--cycles N] [--gc] [--self-filter]
 
 In a lockstep 1 kHz simulation (pybullet world, the default 162-sensor layout, a sphere near the
 arm, joints 1 and 4 swinging), each cycle runs what the daemon runs for the skin, and each stage
 is timed separately with ``perf_counter``:
 
-* ``localize``: :meth:`Localizer.update` alone: 162 sensor poses in one batched pass, states,
-  points, floor filter, cloud fill.
-* ``perception``: ``SkinSource.poll`` (drain both virtual buses, decode) + ``localize``: the
-  skin's share of the control cycle.
+* ``poll``: ``SkinSource.poll``: drain both virtual buses, decode.
+* ``localize``: :meth:`Localizer.update` alone: place the new readings (about 8 of 162 per
+  cycle, reported as "placed"), states of all sensors, cloud fill. ``--self-filter`` adds the
+  daemon's self filter (``BodyModel.points_inside`` with the configured margin), evaluated on
+  the newly placed points only.
+* ``perception``: ``poll`` + ``localize``: the skin's share of the control cycle.
 * ``emulator``: :meth:`SkinEmulator.tick` (ray casts of the due units, frames encoded and sent
   on two virtual buses with one listener each, or two with ``--recorder``), which the daemon
   runs after the cycle's compute time.
@@ -34,7 +36,8 @@ import numpy as np
 
 from hal.sim_world import SimWorld
 from hal.skin_emulator import SkinEmulator, open_emulator_buses
-from skind.config import PANDA_Q_READY
+from skind.config import PANDA_Q_READY, load_config
+from skind.control.body import BodyModel
 from skind.kinematics import Kinematics, resolve_urdf
 from skind.localization import SkinPerception
 from skind.recording import Recorder
@@ -56,6 +59,8 @@ def main() -> None:
     ap.add_argument("--cycles", type=int, default=10000)
     ap.add_argument("--gc", action="store_true", help="leave the garbage collector on")
     ap.add_argument("--recorder", action="store_true", help="attach a session recorder")
+    ap.add_argument("--self-filter", action="store_true",
+                    help="the daemon's self filter (body capsules + margin)")
     args = ap.parse_args()
 
     tag = uuid.uuid4().hex[:8]
@@ -68,7 +73,16 @@ def main() -> None:
     world.add_sphere(0.12, (0.0, 0.40, 0.60))
     kin = Kinematics(URDF, JOINTS)
     cloud = ObstacleCloud(256)
-    perception = SkinPerception.from_layout(layout, kin, cloud)
+    self_filter = None
+    if args.self_filter:
+        body_cfg = load_config().robot.body
+        body = BodyModel(kin, body_cfg)
+        margin = body_cfg.self_filter_margin
+
+        def self_filter(points: np.ndarray) -> np.ndarray:
+            return body.points_inside(points, margin)
+
+    perception = SkinPerception.from_layout(layout, kin, cloud, self_filter=self_filter)
     perception.open()
     tmp = tempfile.TemporaryDirectory()
     recorder = (
@@ -80,8 +94,10 @@ def main() -> None:
     src = perception.source
     a = np.array([0.25, 0, 0, 0.2, 0, 0, 0])
     w = 2 * np.pi * np.array([0.6, 0, 0, 0.4, 0, 0, 0])
+    t_poll: list[float] = []
     t_loc: list[float] = []
     t_per: list[float] = []
+    placed = 0
     t_emu: list[float] = []
     t_loop: list[float] = []
     pc = time.perf_counter
@@ -108,6 +124,8 @@ def main() -> None:
             if recorder is not None:
                 recorder.record_joints(t, q, q)
             if k >= warm:
+                placed += loc.n_placed
+                t_poll.append(c2 - c1)
                 t_loc.append(c3 - c2)
                 t_per.append(c3 - c1)
                 t_emu.append(c4 - c3)
@@ -123,8 +141,11 @@ def main() -> None:
     s = emu.stats
     print(f"skin benchmark: {layout.n_sensors} sensors, {len(layout.units)} units, "
           f"{args.cycles} cycles at 1 kHz (sim time), gc {'on' if args.gc else 'off'}, "
-          f"recorder {'on' if recorder is not None else 'off'}")
-    print(f"  localize   (162 sensors) {_pct(t_loc)}")
+          f"recorder {'on' if recorder is not None else 'off'}, "
+          f"self filter {'on' if args.self_filter else 'off'}")
+    print(f"  poll (2 virtual buses)   {_pct(t_poll)}")
+    print(f"  localize   ({layout.n_sensors} sensors) {_pct(t_loc)}   "
+          f"({placed / args.cycles:.1f} placed per cycle)")
     print(f"  perception (poll+locate) {_pct(t_per)}")
     print(f"  emulator tick            {_pct(t_emu)}   "
           f"({s.frames / (args.cycles + warm):.2f} frames, "

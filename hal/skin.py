@@ -6,6 +6,14 @@
 drains every bus without blocking. It knows nothing of geometry: turning codes into points is
 the localizer's job (skind), and it never raises into the loop.
 
+Draining costs one ``bus.recv(timeout=0)`` per frame plus, on a generic bus, one more that
+finds nothing. On a python-can ``virtual`` bus without filters (the emulated skin) the source
+asks the bus's receive queue whether it holds anything (``queue.Queue.empty``, public API of
+the queue the bus exposes as ``bus.queue``) before each ``recv``, which saves that last,
+empty ``recv`` per bus and cycle (about 2-3 µs each, the bulk of an idle poll). Frames are still
+read with the bus's public ``recv``; every other interface (``socketcan``, ...) is drained
+through :class:`~drivers.skin_can.reader.BusReader` as before.
+
 This module also re-exports the driver types the rest of skind needs (``UnitSpec``,
 ``Counters``, ``replay_log``, ...), so that skind reaches the CAN driver only through the HAL.
 """
@@ -13,11 +21,14 @@ This module also re-exports the driver types the rest of skind needs (``UnitSpec
 from __future__ import annotations
 
 import logging
+import math
+import queue
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import can
 import numpy as np
+from can.interfaces.virtual import VirtualBus
 from numpy.typing import NDArray
 
 from drivers.skin_can import (
@@ -95,9 +106,10 @@ class SkinSource:
         raw_mm: ``uint16 (n_sensors,)``: last accepted distance code per sensor (mm,
             ``DIST_FREE``, ``DIST_FAULT``); ``DIST_FAULT`` before the first frame.
         t_rx: ``float64 (n_sensors,)``: loop time (s) the code was received, ``-inf`` never.
-        stale_mask: ``bool (n_sensors,)``: after each poll, readings older than ``stale_after``
-            or never received.
-        n_stale: ``stale_mask``'s count after the last poll.
+        stale_mask: ``bool (n_sensors,)``: readings older than ``stale_after`` at the last
+            poll's ``now``, or never received (computed when read, into one preallocated
+            array: off the hot path).
+        n_stale: ``stale_mask``'s count (computed when read).
         last_rx: ``float64 (n_buses,)``: loop time (s) a frame was last read on each bus.
         decoders: one decoder per bus (same order as ``buses``).
         poll_errors: exceptions caught inside :meth:`poll` (the loop never sees them).
@@ -134,9 +146,11 @@ class SkinSource:
         for bi, dec in enumerate(self.decoders):
             for uid, row in dec.unit_index.items():
                 self._unit_row[(bi, uid)] = (dec, row)
-        self.stale_mask = np.ones(self.n_sensors, dtype=bool)
-        self.n_stale = self.n_sensors
+        self._stale_mask = np.ones(self.n_sensors, dtype=bool)
+        self._now = math.nan  # before the first poll: every reading is stale
         self._age = np.empty(self.n_sensors)
+        # per reader: the receive queue of a filter-less virtual bus (fast drain), else None
+        self._queues: list[queue.Queue[can.Message] | None] = []
         self.last_rx = np.full(len(self.buses), -np.inf)
         self.readers: list[BusReader] = []
         self.poll_errors = 0
@@ -164,6 +178,7 @@ class SkinSource:
                     f"be opened: {type(exc).__name__}: {exc}"
                 ) from exc
             self.readers.append(BusReader(bus, dec))
+            self._queues.append(_virtual_queue(bus))
         self._closed = False
 
     def close(self) -> None:
@@ -171,6 +186,7 @@ class SkinSource:
         for r in self.readers:
             r.close()
         self.readers = []
+        self._queues = []
         self._closed = True
 
     def __enter__(self) -> SkinSource:
@@ -182,7 +198,7 @@ class SkinSource:
 
     # -- the cycle ---------------------------------------------------------------------------
     def poll(self, now: float) -> int:
-        """Drain every bus, stamping frames with ``now``, then update the staleness.
+        """Drain every bus, stamping frames with ``now`` (s); the staleness refers to ``now``.
 
         Args:
             now: the loop clock (s); with a SIM clock, simulated time.
@@ -191,26 +207,43 @@ class SkinSource:
             Frames read this call (accepted or dropped), 0 after an internal error.
 
         """
-        n = 0
+        self._now = now
         try:
-            n = self._drain(now)
+            return self._drain(now)
         except Exception as exc:  # never into the loop
             self.poll_errors += 1
             self.last_error = f"{type(exc).__name__}: {exc}"
-        np.subtract(now, self.t_rx, out=self._age)
-        np.greater(self._age, self.stale_after, out=self.stale_mask)
-        self.n_stale = int(np.count_nonzero(self.stale_mask))
-        return n
+            return 0
 
     def _drain(self, now: float) -> int:
         """Read what arrived on every bus into the decoders (the hook); return frames read."""
         total = 0
-        for i, r in enumerate(self.readers):
-            k = r.drain(now, self.max_frames_per_poll)
+        limit = self.max_frames_per_poll
+        for i, (r, q) in enumerate(zip(self.readers, self._queues, strict=True)):
+            if q is None:
+                k = r.drain(now, limit)
+            elif r.closed or q.empty():
+                continue
+            else:
+                k = _drain_virtual(r, q, now, limit)
             if k:
                 self.last_rx[i] = now
                 total += k
         return total
+
+    @property
+    def stale_mask(self) -> NDArray[np.bool_]:
+        """``bool (n_sensors,)``: readings older than ``stale_after`` at the last poll's time."""
+        np.subtract(self._now, self.t_rx, out=self._age)
+        # NaN ages (a NaN clock) are stale too: "not fresh", as the localizer reads them
+        np.less_equal(self._age, self.stale_after, out=self._stale_mask)
+        np.logical_not(self._stale_mask, out=self._stale_mask)
+        return self._stale_mask
+
+    @property
+    def n_stale(self) -> int:
+        """Readings older than ``stale_after`` at the last poll's time, or never received."""
+        return int(np.count_nonzero(self.stale_mask))
 
     # -- queries (off the hot path) ----------------------------------------------------------
     def counters(self) -> Counters:
@@ -259,3 +292,39 @@ class SkinSource:
         """Latest STATUS of a unit: ``(state, fault_flags, t)`` (state -1 before any)."""
         dec, row = self._unit_row[(bus, unit_id)]
         return int(dec.status_state[row]), int(dec.status_faults[row]), float(dec.status_t[row])
+
+
+def _virtual_queue(bus: can.BusABC) -> queue.Queue[can.Message] | None:
+    """The receive queue of a python-can virtual bus without filters, else None."""
+    if not isinstance(bus, VirtualBus) or bus.filters:
+        return None
+    q = getattr(bus, "queue", None)
+    return q if isinstance(q, queue.Queue) else None
+
+
+def _drain_virtual(
+    r: BusReader, q: queue.Queue[can.Message], now: float, limit: int
+) -> int:
+    """Drain a virtual bus like ``BusReader.drain``, without its final, empty ``recv``.
+
+    Same contract: at most ``limit`` frames read, each fed with ``now`` (or its own timestamp
+    when the reader says so); an exception from ``recv`` is counted in the reader's
+    ``bus_errors`` and ends the drain. Returns the frames fed.
+    """
+    recv = r.bus.recv
+    feed = r.decoder.feed
+    use_ts = r.use_msg_timestamp
+    n = reads = 0
+    while reads < limit and not q.empty():
+        reads += 1
+        try:
+            msg = recv(0.0)
+        except Exception as exc:  # can.CanError (a closed bus), like BusReader.drain
+            r.bus_errors += 1
+            r.last_bus_error = f"{type(exc).__name__}: {exc}"
+            return n
+        if msg is None:
+            continue  # taken off the queue but refused by filters set after open()
+        feed(msg, msg.timestamp if use_ts else now)
+        n += 1
+    return n

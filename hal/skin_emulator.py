@@ -29,6 +29,20 @@ Pybullet's link frames: ``getLinkState`` index 4/5 (``worldLinkFramePosition/Ori
 the URDF link frames, the ones pinocchio places; index 0/1 are the inertial (centre of mass)
 frames and differ wherever the URDF has an inertial origin, which the Panda's links all do.
 
+The hot path (one tick per control cycle) does no per-tick geometry in Python: each unit's
+rays are precomputed once in its link's *inertial* frame, the frame pybullet attaches to a
+link (``rayTestBatch``'s ``parentObjectUniqueId``/``parentLinkIndex``), so pybullet places
+them itself from the very link transforms its collision shapes use, with one ``rayTestBatch``
+per link among the due units (usually one per tick). Those transforms (and the collision
+shapes) trail the joint positions by one step after ``stepSimulation``, so each tick with due
+units first runs pybullet's forward kinematics once (one ``getLinkState`` with
+``computeForwardKinematics``, which updates every link): rays and obstacles are then those of
+the joint positions the cycle read, as the localizer assumes. The schedules are
+small heaps of plain floats, and only the due units are touched. The cost left is Bullet's own
+ray casting (about 4 µs per 2 m ray on the Panda) and python-can's virtual ``send`` (about
+2 µs per frame and receiver, most of it the deep copy python-can makes per receiver, see
+:class:`_Frame`).
+
 Fault knobs for tests, mutable at run time: ``drop_rate`` (a frame never reaches the bus; its
 counter still advanced, so the receiver counts it lost), ``corrupt_rate`` (one bit flipped after
 the CRC), ``stuck_sensors`` (global sensor indices sending ``0xFFFE``), ``silent_units`` (unit
@@ -39,6 +53,7 @@ This module imports drivers and pybullet, never skind: all inputs are plain arra
 
 from __future__ import annotations
 
+import heapq
 import math
 import struct
 from collections.abc import Sequence
@@ -57,7 +72,6 @@ from hal.sim_world import SimWorld
 __all__ = ["EmulatedUnit", "EmulatorStats", "SkinEmulator", "open_emulator_buses"]
 
 FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 _PROX = struct.Struct("<HHHB")
@@ -278,7 +292,11 @@ class SkinEmulator:
         self._u_a = [
             np.einsum("nij,nj->ni", u.sensor_mounts[:, :3, :3], u.sensor_axis) for u in self.units
         ]
-        self._u_max = [np.asarray(u.max_range, float)[:, None] for u in self.units]
+        # a link to run pybullet's forward kinematics through (any link updates all of them)
+        self._fk_link = max(max((u.link_index for u in self.units), default=0), 0)
+        self._u_bus = [u.bus for u in self.units]
+        self._u_link = [u.link_index for u in self.units]
+        self._u_n = [u.n_sensors for u in self.units]
         self._u_par = [
             (
                 [float(x) for x in u.max_range],
@@ -288,15 +306,29 @@ class SkinEmulator:
             )
             for u in self.units
         ]
+        # per unit, each sensor's ray (origin -> origin + max_range * beam) in the inertial
+        # frame of its link, as plain lists for rayTestBatch(parentLinkIndex=link)
+        self._u_from: list[list[list[float]]] = []
+        self._u_to: list[list[list[float]]] = []
+        inertial: dict[int, tuple[FloatArray, FloatArray]] = {}
+        for k, u in enumerate(self.units):
+            if u.link_index not in inertial:
+                inertial[u.link_index] = self._inertial_frame(u.link_index)
+            p_i, R_i = inertial[u.link_index]
+            a = self._u_a[k] / np.linalg.norm(self._u_a[k], axis=1, keepdims=True)
+            start = (self._u_p[k] - p_i) @ R_i  # R_iᵀ (x - p_i), row by row
+            stop = (self._u_p[k] + np.asarray(u.max_range, float)[:, None] * a - p_i) @ R_i
+            self._u_from.append(start.tolist())
+            self._u_to.append(stop.tolist())
 
-        # schedules (s): next due time per unit; phases set at the first tick
-        self._prox_period = np.array([1.0 / u.prox_rate_hz for u in self.units])
+        # schedules (s): per stream a heap of (next due time, unit); phases set at the first
+        # tick. A unit's period is the same for every one of its due times.
+        self._prox_period = [1.0 / u.prox_rate_hz for u in self.units]
         self._imu_period = 1.0 / imu_rate_hz
         self._status_period = 1.0 / status_rate_hz
-        self._next_prox = np.zeros(nu)
-        self._next_imu = np.zeros(nu)
-        self._next_status = np.zeros(nu)
-        self._min_prox = self._min_imu = self._min_status = 0.0
+        self._q_prox: list[tuple[float, int]] = []
+        self._q_imu: list[tuple[float, int]] = []
+        self._q_status: list[tuple[float, int]] = []
         self._started = False
 
         # frames and counters per stream
@@ -324,6 +356,7 @@ class SkinEmulator:
         self._link_p = np.zeros((len(links), 3))
         # IMU history per unit: the last three samples (t, unit origin, unit rotation), world
         self._hist_n = np.zeros(nu, dtype=np.int64)
+        self._hist_live = False  # some unit has IMU history (cleared when streaming stops)
         self._hist_t = np.zeros((nu, 3))
         self._hist_p = np.zeros((nu, 3, 3))
         self._hist_R = np.zeros((nu, 3, 3, 3))
@@ -378,17 +411,19 @@ class SkinEmulator:
             return
         self._last_t = t
         tt = t + 1e-9
-        if not self.imu_streaming and self._hist_n.any():
+        if self._hist_live and not self.imu_streaming:
             self._hist_n[:] = 0
-        if tt >= self._min_prox:
-            self._prox(t, np.flatnonzero(self._next_prox <= tt))
-            self._min_prox = float(self._next_prox.min())
-        if self.imu_streaming and tt >= self._min_imu:
-            self._imu(t, np.flatnonzero(self._next_imu <= tt))
-            self._min_imu = float(self._next_imu.min())
-        if tt >= self._min_status:
-            self._status(t, np.flatnonzero(self._next_status <= tt))
-            self._min_status = float(self._next_status.min())
+            self._hist_live = False
+        q = self._q_prox
+        if q[0][0] <= tt:
+            self._prox(t, self._due(q, self._prox_period, t, tt))
+        if self.imu_streaming:
+            q = self._q_imu
+            if q[0][0] <= tt:
+                self._imu(t, self._due(q, self._imu_period, t, tt))
+        q = self._q_status
+        if q[0][0] <= tt:
+            self._status(t, self._due(q, self._status_period, t, tt))
 
     def power_on(self, t: float) -> None:
         """(Re)start every unit's schedule at ``t`` (s): each unit reports within one period.
@@ -397,29 +432,49 @@ class SkinEmulator:
         """
         self._start(t)
         self._hist_n[:] = 0
+        self._hist_live = False
         self._last_t = -math.inf
 
     def _start(self, t: float) -> None:
         nu = len(self.units)
-        phase = np.arange(nu) / max(nu, 1)
-        self._next_prox[:] = t + phase * self._prox_period
-        self._next_imu[:] = t + phase * self._imu_period
-        self._next_status[:] = t + phase * self._status_period
-        self._min_prox = float(self._next_prox.min())
-        self._min_imu = float(self._next_imu.min())
-        self._min_status = float(self._next_status.min())
+        d = max(nu, 1)
+        self._q_prox = [(t + (k / d) * self._prox_period[k], k) for k in range(nu)]
+        self._q_imu = [(t + (k / d) * self._imu_period, k) for k in range(nu)]
+        self._q_status = [(t + (k / d) * self._status_period, k) for k in range(nu)]
+        for q in (self._q_prox, self._q_imu, self._q_status):
+            heapq.heapify(q)
         self._started = True
 
     @staticmethod
-    def _advance(next_due: FloatArray, due: IntArray, period: FloatArray | float, t: float) -> None:
-        per = period[due] if isinstance(period, np.ndarray) else period
-        nxt = next_due[due] + per
-        # a unit that fell more than a period behind (time jumped) resynchronises instead of
-        # bursting its backlog, as firmware on a free-running timer would
-        late = nxt <= t
-        if np.any(late):
-            nxt = np.where(late, t + per, nxt)
-        next_due[due] = nxt
+    def _due(
+        q: list[tuple[float, int]], period: list[float] | float, t: float, tt: float
+    ) -> list[int]:
+        """Pop the units due by ``tt`` (s) off schedule ``q``, reschedule them; sorted indices.
+
+        The next due time is one period (s; per unit, or one for all) on; a unit that fell
+        more than a period behind (time jumped) resynchronises to ``t`` + one period instead
+        of bursting its backlog, as firmware on a free-running timer would.
+        """
+        due: list[tuple[float, int]] = []
+        while q and q[0][0] <= tt:
+            due.append(heapq.heappop(q))
+        for when, k in due:
+            per = period[k] if isinstance(period, list) else period
+            nxt = when + per
+            heapq.heappush(q, (t + per if nxt <= t else nxt, k))
+        return sorted(k for _, k in due)
+
+    def _inertial_frame(self, link_index: int) -> tuple[FloatArray, FloatArray]:
+        """Pose of a link's inertial frame in its URDF link frame: position (3,), rotation."""
+        w = self.world
+        if link_index < 0:
+            info = pb.getDynamicsInfo(w.robot, -1, physicsClientId=w.client)
+            pos, orn = info[3], info[4]
+        else:
+            st = pb.getLinkState(w.robot, link_index, physicsClientId=w.client)
+            pos, orn = st[2], st[3]
+        R = np.array(pb.getMatrixFromQuaternion(orn, physicsClientId=w.client)).reshape(3, 3)
+        return np.array(pos, dtype=float), R
 
     def _link_pose(self, link_index: int, cache: dict[int, tuple[FloatArray, FloatArray]]
                    ) -> tuple[FloatArray, FloatArray]:
@@ -440,69 +495,86 @@ class SkinEmulator:
         cache[link_index] = out
         return out
 
-    def _prox(self, t: float, due: IntArray) -> None:
-        self._advance(self._next_prox, due, self._prox_period, t)
-        active = [int(k) for k in due if self._unit_active(int(k))]
+    def _prox(self, t: float, due: list[int]) -> None:
+        """Measure and send every sensor of the due units (ray-cast where they are now)."""
+        silent, quiet, bus_of = self.silent_units, self.quiet_buses, self._u_bus
+        active = [k for k in due if k not in silent and bus_of[k] not in quiet]
         if not active:
             return
-        cache: dict[int, tuple[FloatArray, FloatArray]] = {}
-        starts: list[FloatArray] = []
-        stops: list[FloatArray] = []
-        for k in active:
-            pos, R = self._link_pose(self.units[k].link_index, cache)
-            o = self._u_p[k] @ R.T
-            o += pos
-            starts.append(o)
-            e = self._u_a[k] @ R.T
-            e *= self._u_max[k]
-            e += o
-            stops.append(e)
-        origins = starts[0] if len(starts) == 1 else np.concatenate(starts)
-        ends = stops[0] if len(stops) == 1 else np.concatenate(stops)
         w = self.world
-        hits = pb.rayTestBatch(origins.tolist(), ends.tolist(), physicsClientId=w.client)
-        n_rays = len(hits)
+        link_of, n_of = self._u_link, self._u_n
+        # After stepSimulation, pybullet's link transforms and collision shapes lag the joint
+        # positions by one step until a forward-kinematics pass; one pass updates every link
+        # (resetJointState, the kinematic world, makes one itself; a second costs ~2 µs).
+        pb.getLinkState(w.robot, self._fk_link, computeForwardKinematics=1,
+                        physicsClientId=w.client)
+        # one rayTestBatch per link, in the link's inertial frame (pybullet places the rays)
+        hits_of: dict[int, Sequence[Any]] = {}
+        by_link: dict[int, list[int]] = {}
+        for k in active:
+            by_link.setdefault(link_of[k], []).append(k)
+        n_rays = 0
+        for link, ks in by_link.items():
+            if len(ks) == 1:
+                froms, tos = self._u_from[ks[0]], self._u_to[ks[0]]
+            else:
+                froms, tos = [], []
+                for k in ks:
+                    froms += self._u_from[k]
+                    tos += self._u_to[k]
+            hits = pb.rayTestBatch(
+                froms, tos, parentObjectUniqueId=w.robot, parentLinkIndex=link,
+                physicsClientId=w.client,
+            )
+            if len(ks) == 1:
+                hits_of[ks[0]] = hits
+            else:
+                i = 0
+                for k in ks:
+                    hits_of[k] = hits[i : i + n_of[k]]
+                    i += n_of[k]
+            n_rays += len(hits)
         self.stats.rays += n_rays
         noise = self._noise_rng.standard_normal(n_rays).tolist()
         stuck = self.stuck_sensors
         i = 0
-        for k in active:
-            u = self.units[k]
+        for k in active:  # noise in unit order, as the units are due
             mx, mn, res, sig = self._u_par[k]
+            first = self.units[k].first_index
             codes: list[int] = []
-            for s in range(u.n_sensors):
-                h = hits[i]
-                if stuck and (u.first_index + s) in stuck:
+            for s, h in enumerate(hits_of[k]):
+                if stuck and (first + s) in stuck:
                     codes.append(DIST_FAULT)
                 elif h[0] < 0:
                     codes.append(DIST_FREE)
                 else:
                     d = h[2] * mx[s] + sig[s] * noise[i]
-                    d = round(d / res[s]) * res[s]
+                    r = res[s]
+                    d = round(d / r) * r
                     d = mn[s] if d < mn[s] else (mx[s] if d > mx[s] else d)
                     codes.append(round(d * 1000.0))
                 i += 1
             self._send_unit_prox(t, k, codes)
 
     def _unit_active(self, k: int) -> bool:
-        return k not in self.silent_units and self.units[k].bus not in self.quiet_buses
+        return k not in self.silent_units and self._u_bus[k] not in self.quiet_buses
 
     def _send_unit_prox(self, t: float, k: int, codes: list[int]) -> None:
-        u = self.units[k]
-        frames = self._prox_frames[k]
+        """Send a unit's codes, one PROX frame per bank of 3 (unused slots ``0xFFFE``)."""
+        bus = self._u_bus[k]
         ctrs = self._prox_ctr[k]
-        n = u.n_sensors
-        for bank, f in enumerate(frames):
+        pad = -len(codes) % 3
+        if pad:
+            codes += [DIST_FAULT] * pad
+        pack = _PROX.pack_into
+        for bank, f in enumerate(self._prox_frames[k]):
             i = 3 * bank
-            d0 = codes[i]
-            d1 = codes[i + 1] if i + 1 < n else DIST_FAULT
-            d2 = codes[i + 2] if i + 2 < n else DIST_FAULT
             ctr = ctrs[bank]
             ctrs[bank] = (ctr + 1) & 0xF
-            _PROX.pack_into(f.data, 0, d0, d1, d2, (bank << 4) | ctr)
-            self._send(u.bus, f, t, "PROX")
+            pack(f.data, 0, codes[i], codes[i + 1], codes[i + 2], (bank << 4) | ctr)
+            self._send(bus, f, t, "PROX")
 
-    def _imu(self, t: float, due: IntArray) -> None:
+    def _imu(self, t: float, due: list[int]) -> None:
         """ACCEL + GYRO of the due units, from each unit's last three poses (one IMU period apart).
 
         pybullet returns link poses rounded to single precision (about 1e-8 m), so a second
@@ -510,10 +582,8 @@ class SkinEmulator:
         (10 ms) it is below the 1e-3 m/s^2 LSB. The estimate is central, so a sample sent at t
         describes the unit at t - 1/imu_rate (a 10 ms lag, like an IMU's output filter).
         """
-        self._advance(self._next_imu, due, self._imu_period, t)
         cache: dict[int, tuple[FloatArray, FloatArray]] = {}
-        for kk in due:
-            k = int(kk)
+        for k in due:
             if not self._unit_active(k):
                 self._hist_n[k] = 0
                 continue
@@ -532,6 +602,7 @@ class SkinEmulator:
             self._hist_p[k, n] = R_link @ M[:3, 3] + pos
             self._hist_R[k, n] = R_link @ M[:3, :3]
             self._hist_n[k] = n + 1
+            self._hist_live = True
             if n + 1 < 3:
                 continue  # not enough history yet
             t0, t1, t2 = self._hist_t[k]
@@ -552,10 +623,8 @@ class SkinEmulator:
             c[1] = (c[1] + 1) & 0xF
             self._send(u.bus, fg, t, "GYRO")
 
-    def _status(self, t: float, due: IntArray) -> None:
-        self._advance(self._next_status, due, self._status_period, t)
-        for kk in due:
-            k = int(kk)
+    def _status(self, t: float, due: list[int]) -> None:
+        for k in due:
             if not self._unit_active(k):
                 continue
             u = self.units[k]

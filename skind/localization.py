@@ -2,9 +2,21 @@
 
 For sensor i on link j, ``⁰T_Si = ⁰T_j(q) · ʲT_Si`` and a reading d gives the point
 ``o_i = ⁰p_Si + d · ⁰R_Si ê`` with ê the sensor's beam axis (+z, the spec's "own z axis"; the
-seed's Gazebo code used +x, defect #3). All sensors are handled in one batched numpy pass per
-cycle: the distinct links' placements are gathered once, then every sensor's origin and beam
-come from two ``einsum`` calls against precomputed link-frame vectors.
+seed's Gazebo code used +x, defect #3).
+
+**Incremental, measurement-time localization.** A reading describes where an obstacle was,
+in the world, when it was measured. The localizer therefore places a reading once, through
+the sensor's pose of the cycle in which the reading is first seen (normally the cycle that
+received it, ``t_rx == now``), stores that base-frame point and keeps it unchanged until the
+sensor's next reading. It does **not** re-project stored readings through the current pose
+each cycle: that would carry every old point along with the arm (a point measured 15 ms ago
+on a moving link would move with the link although the obstacle did not). Per cycle, only the
+sensors whose reading changed since the last update (about 8 of 162 in steady state, i.e. the
+2-3 PROX frames received) are placed: row by row in plain floats when they are few (the link's
+transform read once per run of sensors on one link), with one small matmul per run when many
+(the first update, :meth:`Localizer.update_poses`). Everything else per cycle is a few
+whole-array operations: freshness, the three states and the cloud rebuilt from the stored
+points.
 
 Each sensor is in one of three states (int8 codes):
 
@@ -17,10 +29,25 @@ Each sensor is in one of three states (int8 codes):
 Points of ``POINT`` sensors go into the :class:`~skind.types.ObstacleCloud` unless they lie
 below the floor height or the injected self filter says they are on the robot; such a sensor
 stays ``POINT`` (its reading is valid), it just publishes nothing (``kept`` is False).
+
+**The self filter runs at measurement time only**, on the points placed in that cycle, with
+the kinematics of that cycle. A point that is outside the robot's body when it is measured is
+an external obstacle (or noise) at that time. If the arm later moves onto a stored point (it
+is then inside the current body), the arm has moved to where an obstacle was: that is contact
+(or imminent contact) with a real object, and the point must stay visible to the controller,
+never be silently filtered away. It is replaced by the sensor's next reading within one PROX
+period (20 ms) anyway, and dropped once it is stale. The floor filter is static and is also
+evaluated once per reading.
+
+A reading that arrives while the kinematics are not finite (NaN joints) has no
+measurement-time pose, hence no point: it is never published (not even once the joints are
+finite again, which would place it at a later pose); the sensor stays ``POINT`` (its reading
+is valid) and publishes again with its next reading.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import Any, Final
 
@@ -49,18 +76,26 @@ POINT: Final = 1
 FREE: Final = 0
 UNKNOWN: Final = -1
 
+_N_CODES: Final = 0x10000
+_SCALAR_MAX: Final = 24  # up to this many new readings per cycle, place them one by one
+
 SelfFilter = Callable[[FloatArray], BoolArray]
 """``f(points (m, 3) base frame) -> (m,) bool``: True for the points to drop (on the robot)."""
 
 
 class Localizer:
-    """Batched sensor poses, per-sensor states and the filtered obstacle cloud.
+    """Measurement-time sensor poses and points, per-sensor states and the obstacle cloud.
+
+    See the module docstring for the semantics: a reading is placed once, with the pose of
+    the cycle it is first seen in, and its point is kept in the base frame until the sensor's
+    next reading; the self and floor filters run once per reading.
 
     Args:
         layout: the resolved skin layout.
         kin: the kinematics (its frames must include every link of the layout).
         self_filter: drops points on the robot's own body (e.g. ``BodyModel.points_inside`` with
-            a margin, or :class:`SphereSelfFilter`); None keeps them.
+            a margin, or :class:`SphereSelfFilter`); evaluated only on the points placed in a
+            cycle, with that cycle's kinematics; None keeps them.
         floor_z: drop points with z below this (m, base frame); default the layout's, None
             disables floor removal.
 
@@ -70,10 +105,16 @@ class Localizer:
         n_unknown: count of unknown sensors.
         kept: ``bool (n,)`` the sensor's point went into the cloud.
         distances: ``(n,)`` reading (m) of each sensor (meaningful where state == POINT).
-        origins: ``(n, 3)`` sensor origins (m, base frame).
-        beams: ``(n, 3)`` beam directions (unit, base frame).
-        points: ``(n, 3)`` ``origins + distances * beams`` for every sensor (only POINT rows
-            are obstacle points).
+        origins: ``(n, 3)`` sensor origins (m, base frame) at the pose each sensor was last
+            placed with: the cycle its current reading was first seen in (or the last
+            :meth:`update_poses` call, which re-places every sensor and its reading).
+        beams: ``(n, 3)`` beam directions (unit, base frame), placed like ``origins``.
+        points: ``(n, 3)`` ``origin + distance * beam`` of each sensor's current reading, at
+            its measurement-time pose (only POINT rows are obstacle points; NaN rows were
+            placed with non-finite kinematics).
+        t_placed: ``(n,)`` receive time (s) of the reading each row of ``points`` belongs to
+            (NaN before the first update).
+        n_placed: sensors placed by the last :meth:`update`.
         nearest: smallest distance (m) over the kept points, ``inf`` when none.
 
     """
@@ -96,47 +137,232 @@ class Localizer:
         self._fids = [kin.frame_id(link) for link in layout.links]
         slot = {link: i for i, link in enumerate(layout.links)}
         self._slot = np.array([slot[link] for link in layout.sensor_link], dtype=np.intp)
+        self._slot_list: list[int] = self._slot.tolist()
         M = layout.sensor_mount
-        p_local = M[:, :3, 3]
         a_local = np.einsum("nij,nj->ni", M[:, :3, :3], layout.sensor_axis)
         a_local /= np.linalg.norm(a_local, axis=1, keepdims=True)
-        L = len(self._fids)
-        # One matmul places every sensor: rows 0..n-1 hold [p, 1] and rows n..2n-1 hold [a, 0]
-        # (origin and beam in the link frame, homogeneous) in the 4 columns of the sensor's link,
-        # so V @ stack_j(⁰T_j[:3, :]ᵀ) = [origins; beams] in the base frame.
-        self._V = np.zeros((2 * n, 4 * L))
-        for i in range(n):
-            c = 4 * int(self._slot[i])
-            self._V[i, c : c + 3] = p_local[i]
-            self._V[i, c + 3] = 1.0
-            self._V[n + i, c : c + 3] = a_local[i]
-        self._H = np.zeros((L, 4, 4))
+        # Per sensor, origin and beam in its link frame as homogeneous rows 2i = [p, 1] and
+        # 2i+1 = [a, 0]: a run a..b-1 of sensors on one link j is placed by one small matmul,
+        # L[2a:2b] @ (⁰T_j[:3, :])ᵀ -> rows 2i = origin, 2i+1 = beam (base frame).
+        self._L = np.zeros((2 * n, 4))
+        self._L[0::2, :3] = M[:, :3, 3]
+        self._L[0::2, 3] = 1.0
+        self._L[1::2, :3] = a_local
         self._OB = np.zeros((2 * n, 3))
-        self.origins = self._OB[:n]
-        self.beams = self._OB[n:]
-        # range limits in the wire's mm codes: a POINT needs min_mm <= code <= max_mm
-        self._min_mm = np.ceil(layout.min_range * 1000.0 - 1e-6).astype(np.int64)
-        self._max_mm = np.floor(layout.max_range * 1000.0 + 1e-6).astype(np.int64)
+        self.origins = self._OB[0::2]
+        self.beams = self._OB[1::2]
+        # end (exclusive) of the block of consecutive sensors on the same link as sensor i
+        block_end = [n] * n
+        for i in range(n - 2, -1, -1):
+            same = self._slot_list[i + 1] == self._slot_list[i]
+            block_end[i] = block_end[i + 1] if same else i + 1
+        self._block_end = block_end
+        # range limits in the wire's mm codes: a POINT needs min_mm <= code <= max_mm (codes
+        # above 0xFFFD are FREE/FAULT, so max_mm is clipped there)
+        self._min_mm = np.clip(
+            np.ceil(layout.min_range * 1000.0 - 1e-6), 0, 0xFFFD).astype(np.uint16)
+        self._max_mm = np.clip(
+            np.floor(layout.max_range * 1000.0 + 1e-6), 0, 0xFFFD).astype(np.uint16)
+        # the code -> state-if-fresh table when every sensor has the same limits (the usual
+        # layout), else the state is classified per sensor with the limit arrays
+        self._lut: NDArray[np.int8] | None = None
+        if n and np.all(self._min_mm == self._min_mm[0]) and np.all(
+            self._max_mm == self._max_mm[0]
+        ):
+            lo, hi = int(self._min_mm[0]), int(self._max_mm[0])
+            lut = np.full(_N_CODES, FREE, dtype=np.int8)
+            lut[:lo] = UNKNOWN
+            lut[lo : hi + 1] = POINT
+            lut[DIST_FAULT] = UNKNOWN
+            self._lut = lut
         self.points = np.zeros((n, 3))
         self.distances = np.zeros(n)
+        self._d_col = self.distances[:, None]
+        self._p_z = self.points[:, 2]
         self.state = np.full(n, UNKNOWN, dtype=np.int8)
         self.unknown_mask = np.ones(n, dtype=bool)
         self.kept = np.zeros(n, dtype=bool)
         self.n_unknown = n
-        self.nearest = float("inf")
+        self._n_kept = 0
+        self.t_placed = np.full(n, np.nan)
+        self.n_placed = 0
+        self._raw_placed = np.zeros(n, dtype=np.uint16)
+        self._code = np.full(n, UNKNOWN, dtype=np.int8)  # the state if fresh, by code alone
+        self._not_self = np.ones(n, dtype=bool)
+        self._pub = np.zeros(n, dtype=bool)  # the point is publishable while fresh
         self._age = np.zeros(n)
         self._fresh = np.zeros(n, dtype=bool)
-        self._free = np.zeros(n, dtype=bool)
+        self._changed = np.zeros(n, dtype=bool)
         self._tmp = np.zeros(n, dtype=bool)
-        self._tmp2 = np.zeros(n, dtype=bool)
+        self._all = np.arange(n, dtype=np.intp)
+        # the scalar path (few new readings): plain floats and flat memoryviews, whose item
+        # stores cost tens of ns, where every numpy call costs microseconds once the rest of
+        # the cycle (QP, pinocchio, bullet) has evicted numpy's code from the caches
+        self._p_list: list[tuple[float, float, float]] = [
+            (float(x), float(y), float(z)) for x, y, z in M[:, :3, 3]]
+        self._a_list: list[tuple[float, float, float]] = [
+            (float(x), float(y), float(z)) for x, y, z in a_local]
+        self._lut_list: list[int] | None = None if self._lut is None else self._lut.tolist()
+        self._lim_list: list[tuple[int, int]] = list(
+            zip(self._min_mm.tolist(), self._max_mm.tolist(), strict=True))
+        self._mv_ob = self._OB.reshape(-1).data  # (views of the same, C-contiguous buffers)
+        self._mv_pts = self.points.reshape(-1).data
+        self._mv_d = self.distances.data
+        self._mv_code = self._code.data
+        self._mv_pub = self._pub.data
+        self._mv_ns = self._not_self.data
+
+    # -- placement ---------------------------------------------------------------------------
+    def _runs(self, idx: list[int]) -> list[tuple[int, int]]:
+        """Split sorted sensor indices into maximal runs of consecutive sensors on one link."""
+        runs: list[tuple[int, int]] = []
+        end = self._block_end
+        j, m = 0, len(idx)
+        while j < m:
+            a = idx[j]
+            b = a + 1
+            j += 1
+            stop = end[a]
+            while j < m and idx[j] == b and b < stop:
+                b += 1
+                j += 1
+            runs.append((a, b))
+        return runs
 
     def update_poses(self, kin: Kinematics) -> None:
-        """Sensor origins and beams in the base frame from the current kinematics."""
-        oMf = kin.data.oMf
-        np.stack([oMf[f].homogeneous for f in self._fids], out=self._H)
-        Mt = self._H[:, :3, :].transpose(0, 2, 1).reshape(-1, 3)
-        np.matmul(self._V, Mt, out=self._OB)
+        """Place every sensor, and re-place its current reading, at the current kinematics.
 
+        Not part of the cycle (which places only new readings): for tests and tools that want
+        every sensor's pose now. Points move to the current pose, as if every current reading
+        had just been measured.
+        """
+        self._place(kin, self._all, self._raw_placed, self.t_placed)
+
+    def _place(
+        self, kin: Kinematics, idx: NDArray[np.intp], raw_mm: NDArray[np.uint16],
+        t_rx: FloatArray,
+    ) -> None:
+        """Place the readings of sensors ``idx`` (sorted, non-empty) at the current pose.
+
+        Poses are placed run by run; the cheap per-row quantities (distance, point, state by
+        code, publishable) are then recomputed for every row in a few whole-array operations
+        (at 162 rows numpy's per-call cost, not the row count, is what costs): for the rows
+        that were not placed they are pure functions of what is already stored for them (their
+        own measurement-time pose and code), so they come out unchanged. The self filter sees
+        only the rows of ``idx``.
+        """
+        oMf = kin.data.oMf
+        L, OB, fids, slots = self._L, self._OB, self._fids, self._slot_list
+        il = idx.tolist()
+        for a, b in self._runs(il):
+            h = oMf[fids[slots[a]]].homogeneous
+            np.matmul(L[2 * a : 2 * b], h[:3].T, out=OB[2 * a : 2 * b])
+        np.copyto(self._raw_placed, raw_mm)  # every row whose code changed is in idx
+        np.copyto(self.t_placed, t_rx)
+        raw = self._raw_placed
+        np.multiply(raw, 0.001, out=self.distances)
+        p = np.multiply(self.beams, self._d_col, out=self.points)
+        p += self.origins
+        # the state each reading has while fresh, by its code alone
+        code = self._code
+        if self._lut is not None:
+            np.take(self._lut, raw, out=code)
+        else:
+            point = np.greater_equal(raw, self._min_mm)
+            point &= np.less_equal(raw, self._max_mm)
+            free = np.greater(raw, self._max_mm)
+            free &= raw != DIST_FAULT
+            code.fill(UNKNOWN)
+            code[free] = FREE
+            code[point] = POINT
+        # publishable while fresh: a point, finite, above the floor, not on the robot when
+        # it was measured
+        pub = np.equal(code, POINT, out=self._pub)
+        if not math.isfinite(float(p.sum())):  # a NaN pose (now or for an older reading)
+            pub &= np.isfinite(p).all(axis=1)
+        if self.floor_z is not None:
+            np.greater_equal(self._p_z, self.floor_z, out=pub, where=pub)
+        if self.self_filter is not None:
+            ns = self._not_self
+            ns[idx] = True
+            cand = idx[pub[idx]]
+            if cand.size:
+                drop = np.asarray(self.self_filter(p[cand]), dtype=bool)
+                if drop.any():
+                    ns[cand[drop]] = False
+            pub &= ns
+
+    def _place_few(
+        self, kin: Kinematics, idx: NDArray[np.intp], raw_mm: NDArray[np.uint16],
+        t_rx: FloatArray,
+    ) -> None:
+        """:meth:`_place` for a few readings, row by row in plain floats (same results).
+
+        ``origin = R p + t``, ``beam = R a``, ``point = origin + d beam`` with the link's
+        transform read once per run; rows are written through flat memoryviews.
+        """
+        oMf = kin.data.oMf
+        fids, slots = self._fids, self._slot_list
+        pl, al, lut, lim = self._p_list, self._a_list, self._lut_list, self._lim_list
+        mob, mpt, md = self._mv_ob, self._mv_pts, self._mv_d
+        mcode, mpub, mns = self._mv_code, self._mv_pub, self._mv_ns
+        floor = -math.inf if self.floor_z is None else self.floor_z
+        isfinite = math.isfinite
+        il = idx.tolist()
+        raws = raw_mm.tolist()
+        cand: list[int] = []
+        for a, b in self._runs(il):
+            (r0, r1, r2, t0), (r3, r4, r5, t1), (r6, r7, r8, t2), _ = (
+                oMf[fids[slots[a]]].homogeneous.tolist()
+            )
+            for i in range(a, b):
+                c = raws[i]
+                px, py, pz = pl[i]
+                ax, ay, az = al[i]
+                ox = r0 * px + r1 * py + r2 * pz + t0
+                oy = r3 * px + r4 * py + r5 * pz + t1
+                oz = r6 * px + r7 * py + r8 * pz + t2
+                bx = r0 * ax + r1 * ay + r2 * az
+                by = r3 * ax + r4 * ay + r5 * az
+                bz = r6 * ax + r7 * ay + r8 * az
+                d = c * 0.001
+                qx = ox + d * bx
+                qy = oy + d * by
+                qz = oz + d * bz
+                k = 6 * i
+                mob[k] = ox
+                mob[k + 1] = oy
+                mob[k + 2] = oz
+                mob[k + 3] = bx
+                mob[k + 4] = by
+                mob[k + 5] = bz
+                k = 3 * i
+                mpt[k] = qx
+                mpt[k + 1] = qy
+                mpt[k + 2] = qz
+                md[i] = d
+                if lut is not None:
+                    code = lut[c]
+                else:
+                    lo, hi = lim[i]
+                    code = POINT if lo <= c <= hi else (
+                        FREE if c > hi and c != DIST_FAULT else UNKNOWN)
+                mcode[i] = code
+                ok = code == POINT and isfinite(qx + qy + qz) and qz >= floor
+                mpub[i] = ok
+                mns[i] = True
+                if ok:
+                    cand.append(i)
+        np.copyto(self._raw_placed, raw_mm)  # every row whose code changed is in idx
+        np.copyto(self.t_placed, t_rx)
+        if cand and self.self_filter is not None:
+            drop = np.asarray(self.self_filter(self.points[cand]), dtype=bool)
+            for i, out in zip(cand, drop.tolist(), strict=True):
+                if out:
+                    mns[i] = False
+                    mpub[i] = False
+
+    # -- the cycle ---------------------------------------------------------------------------
     def update(
         self,
         kin: Kinematics,
@@ -145,58 +371,58 @@ class Localizer:
         now: float,
         cloud: ObstacleCloud,
     ) -> None:
-        """Localize every sensor and refill ``cloud``.
+        """Place the new readings, update every sensor's state and refill ``cloud``.
 
         Args:
-            kin: kinematics already updated with this cycle's joints.
+            kin: kinematics already updated with this cycle's joints (the pose new readings
+                are placed with).
             raw_mm: ``uint16 (n,)`` distance codes (mm, 0xFFFF free, 0xFFFE fault).
-            t_rx: ``(n,)`` receive times (s, loop clock), -inf when never received.
+            t_rx: ``(n,)`` receive times (s, loop clock), -inf when never received. A sensor
+                whose code or receive time differs from what was last placed has a new
+                reading.
             now: the loop clock (s).
-            cloud: filled in place (points in m, base frame; sensor ids = global indices;
-                velocities zero; ``t`` = newest receive time among its points, else ``now``).
+            cloud: filled in place (points in m, base frame, at measurement time; sensor ids =
+                global indices; velocities zero; ``t`` = newest receive time among its
+                points, else ``now``).
 
         """
-        self.update_poses(kin)
-        # states: fresh (age within stale_after; NaN is not), then by code
+        ch = np.not_equal(t_rx, self.t_placed, out=self._changed)
+        ch |= np.not_equal(raw_mm, self._raw_placed, out=self._tmp)
+        idx = ch.nonzero()[0]
+        self.n_placed = int(idx.size)
+        if idx.size:
+            if idx.size <= _SCALAR_MAX:
+                self._place_few(kin, idx, raw_mm, t_rx)
+            else:
+                self._place(kin, idx, raw_mm, t_rx)
+        # States, every row every cycle: fresh (age within stale_after; NaN is not), then the
+        # reading's own state. (Re-evaluating only the placed rows plus the expiring ones was
+        # measured slower: numpy's per-call cost dominates at 162 rows, not the row count.)
         np.subtract(now, t_rx, out=self._age)
         fresh = np.less_equal(self._age, self.stale_after, out=self._fresh)
-        point = np.greater_equal(raw_mm, self._min_mm, out=self._tmp)
-        point &= np.less_equal(raw_mm, self._max_mm, out=self._tmp2)
-        point &= fresh
-        free = np.greater(raw_mm, self._max_mm, out=self._free)  # FREE code or beyond range
-        free &= np.not_equal(raw_mm, DIST_FAULT, out=self._tmp2)
-        free &= fresh
-        np.logical_or(point, free, out=self.unknown_mask)
-        np.logical_not(self.unknown_mask, out=self.unknown_mask)
-        np.subtract(point.view(np.int8), self.unknown_mask.view(np.int8), out=self.state)
+        state = self.state
+        state.fill(UNKNOWN)
+        np.copyto(state, self._code, where=fresh)
+        np.equal(state, UNKNOWN, out=self.unknown_mask)
         self.n_unknown = int(np.count_nonzero(self.unknown_mask))
-        # points: origin + d * beam, published if POINT, finite, above the floor, not self
-        np.multiply(raw_mm, 0.001, out=self.distances)
-        np.multiply(self.beams, self.distances[:, None], out=self.points)
-        self.points += self.origins
-        np.copyto(self.kept, point)
-        if not np.isfinite(self._H).all():  # NaN joints: nothing finite to publish
-            self.kept[:] = False
-        if self.floor_z is not None:
-            self.kept &= np.greater_equal(self.points[:, 2], self.floor_z, out=self._tmp2)
-        idx = np.flatnonzero(self.kept)
-        if self.self_filter is not None and idx.size:
-            drop = np.asarray(self.self_filter(self.points[idx]), dtype=bool)
-            if drop.any():
-                self.kept[idx[drop]] = False
-                idx = idx[~drop]
-        n = min(idx.size, cloud.capacity)
-        idx = idx[:n]
-        cloud.points[:n] = self.points[idx]
+        # the cloud: the stored points of the fresh, publishable readings
+        kidx = np.logical_and(fresh, self._pub, out=self.kept).nonzero()[0]
+        n = min(kidx.size, cloud.capacity)
+        if n < kidx.size:
+            kidx = kidx[:n]
+        np.take(self.points, kidx, axis=0, out=cloud.points[:n])
         cloud.velocities[:n] = 0.0
-        cloud.sensor_ids[:n] = idx
+        cloud.sensor_ids[:n] = kidx
         cloud.n = n
-        if n:
-            cloud.t = float(t_rx[idx].max())
-            self.nearest = float(self.distances[idx].min())
-        else:
-            cloud.t = float(now)
-            self.nearest = float("inf")
+        cloud.t = float(t_rx[kidx].max()) if n else float(now)
+        self._n_kept = n
+
+    @property
+    def nearest(self) -> float:
+        """Smallest reading distance (m) over the points in the cloud, ``inf`` when none."""
+        if not self._n_kept:
+            return float("inf")
+        return float(self.distances[self.kept].min())
 
     def unknown_count_for(self, sensors: Sequence[int] | NDArray[np.integer] | range) -> int:
         """How many of the given global sensor indices are unknown."""

@@ -14,7 +14,7 @@ from drivers.skin_can import DIST_FAULT, FrameType, encode_prox, split_id
 from hal.sim_world import SimWorld
 from hal.skin import SkinSource
 from hal.skin_emulator import SkinEmulator, open_emulator_buses
-from skind.kinematics import Kinematics
+from skind.kinematics import Kinematics, resolve_urdf
 from skind.localization import UNKNOWN, Localizer
 from skind.skin_layout import (
     ResolvedLayout,
@@ -26,7 +26,7 @@ from skind.skin_layout import (
 )
 from skind.types import ObstacleCloud
 
-from .conftest import Q_HOME
+from .conftest import JOINTS, Q_HOME, URDF
 
 DT = 0.001
 SPHERE_C = np.array([0.0, 0.40, 0.60])
@@ -104,6 +104,7 @@ def test_pybullet_link_frames_match_pinocchio(rig: Rig) -> None:
 def test_sphere_points_lie_on_its_surface_in_the_base_frame_while_moving(rig: Rig) -> None:
     rig.world.add_sphere(SPHERE_R, SPHERE_C.tolist())
     errors: list[float] = []
+    stored: list[float] = []
     sensors: set[int] = set()
     for _ in range(1200):
         now = rig.t
@@ -118,6 +119,10 @@ def test_sphere_points_lie_on_its_surface_in_the_base_frame_while_moving(rig: Ri
                 # measured this cycle, at this cycle's pose: compare with the true sphere
                 errors.append(float(np.linalg.norm(c.points[i] - SPHERE_C) - SPHERE_R))
                 sensors.add(sid)
+            else:
+                # measured in an earlier cycle: the arm moved on, the sphere did not, so the
+                # point must still be on its surface (it was placed at measurement time)
+                stored.append(float(np.linalg.norm(c.points[i] - SPHERE_C) - SPHERE_R))
     err = np.array(errors)
     sigma = rig.layout.noise_sigma[0]
     res = rig.layout.resolution[0]
@@ -125,6 +130,10 @@ def test_sphere_points_lie_on_its_surface_in_the_base_frame_while_moving(rig: Ri
     assert np.max(np.abs(err)) <= 5 * sigma + res  # every point on the surface within noise
     assert abs(err.mean()) < 0.5 * sigma  # unbiased
     assert 0.5 * sigma < err.std() < 1.5 * sigma  # spread is the configured noise
+    # ... indeed exactly where it was when it arrived: each stored point's error is one of
+    # the errors measured on arrival (re-projecting it through the moving arm would not be)
+    assert len(stored) > 10 * len(errors)
+    assert set(stored) <= set(errors)
     assert rig.loc.n_unknown == 0
 
 
@@ -208,8 +217,12 @@ def test_no_faults_means_clean_counters_and_staggered_frames(rig: Rig) -> None:
                 frames.append(m)
                 got += 1
             per_tick.append(got)
-        # 1,480 frames/s on this bus: about 1.5 per 1 ms cycle, never a burst of a whole cycle
-        assert sum(per_tick) == pytest.approx(1480 * 0.2, rel=0.03)
+        # the bus's PROX banks and STATUS frames (1,260 frames/s with the default layout):
+        # about 1.3 per 1 ms cycle, never a burst of a whole cycle
+        on_bus = [u for u in rig.layout.units if u.bus == 0]
+        status = rig.layout.rates.status_rate_hz
+        rate = sum(u.prox_rate_hz * ((u.n_sensors + 2) // 3) + status for u in on_bus)
+        assert sum(per_tick) == pytest.approx(rate * 0.2, rel=0.03)
         assert max(per_tick) <= 6
         c = rig.source.counters()
         assert c.dropped == 0 and c.lost == 0 and c.accepted == c.frames
@@ -279,7 +292,7 @@ def test_make_emulator_from_the_configuration(world: SimWorld, skin_cfg: SkinCon
     emu = make_emulator(layout, world, cfg)
     try:
         assert emu.imu_streaming and emu.drop_rate == 0.1 and emu.owns_buses
-        assert len(emu.units) == 26 and len(emu.buses) == 2
+        assert len(emu.units) == len(layout.units) and len(emu.buses) == 2
         for k in range(30):
             emu.tick(k * DT)
         src.poll(0.03)
@@ -287,3 +300,64 @@ def test_make_emulator_from_the_configuration(world: SimWorld, skin_cfg: SkinCon
     finally:
         emu.close()
         src.close()
+
+
+def test_readings_follow_the_links_of_a_dynamic_world(skin_cfg: SkinConfig) -> None:
+    """The emulator's rays ride on pybullet's own link transforms: after physics steps (the
+    ``world`` mode, not teleported joints) its readings match world-frame ray casts from the
+    sensors' URDF-frame poses (to a mm: poses are float32 in pybullet, which a ray grazing a
+    surface can turn into a little more, hence the 1 % allowance)."""
+    import dataclasses
+
+    layout = resolve_layout(skin_cfg)
+    world = SimWorld(resolve_urdf(URDF), JOINTS, Q_HOME.tolist(), kinematic=False)
+    listen = [can.Bus(b.channel, interface="virtual") for b in layout.buses]
+    emu: SkinEmulator | None = None
+    try:
+        world.add_sphere(SPHERE_R, SPHERE_C.tolist())
+        world.add_box((0.2, 0.2, 0.02), (0.4, 0.0, 0.3))
+        units = [dataclasses.replace(u, noise_sigma=np.zeros(u.n_sensors))
+                 for u in emulated_units(layout, world.link_index)]
+        emu = SkinEmulator(world, units, open_emulator_buses([b.channel for b in layout.buses]),
+                           owns_buses=True)
+        row_of = {}
+        row = 0
+        for u in emu.units:
+            row_of[(u.bus, u.unit_id)] = (row, u)
+            row += u.n_sensors
+        diffs: list[int] = []
+        free = 0
+        for k in range(300):
+            world.command_velocity([0.8, -0.5, 0.6, 0.7, -0.9, 0.8, 1.2], [87.0] * 7)
+            world.step()
+            emu.tick(k * DT)
+            origins, beams = emu.sensor_poses()
+            for b, bus in enumerate(listen):
+                while (m := bus.recv(0.0)) is not None:
+                    ftype, uid = split_id(m.arbitration_id)
+                    if ftype != FrameType.PROX:
+                        continue
+                    first, u = row_of[(b, uid)]
+                    bank = m.data[6] >> 4
+                    for s in range(3 * bank, min(3 * bank + 3, u.n_sensors)):
+                        j = 2 * (s - 3 * bank)
+                        code = int.from_bytes(m.data[j : j + 2], "little")
+                        o, e = origins[first + s], beams[first + s] * u.max_range[s]
+                        h = pb.rayTestBatch([o.tolist()], [(o + e).tolist()],
+                                            physicsClientId=world.client)[0]
+                        if h[0] < 0 or code == 0xFFFF:
+                            assert code == 0xFFFF and h[0] < 0
+                            free += 1
+                            continue
+                        d = min(max(round(h[2] * u.max_range[s], 3), u.min_range[s]),
+                                u.max_range[s])
+                        diffs.append(abs(code - round(d * 1000)))
+        err = np.array(diffs)
+        assert len(err) > 300 and free > 300
+        assert np.mean(err <= 1) >= 0.99 and np.median(err) == 0
+    finally:
+        if emu is not None:
+            emu.close()
+        for bus in listen:
+            bus.shutdown()
+        world.close()

@@ -53,6 +53,9 @@ class Run:
     counters: dict[str, int]
     unknown_sets: dict[int, list[int]]
     arm: ReplayArm
+    #: per cycle with points: largest deviation (m) of a cloud point from its reading placed
+    #: through the pose of the cycle that reading arrived in
+    ref_errors: list[float]
 
 
 def replay(session: Path, tag: str, kin: Kinematics, sphere: tuple[np.ndarray, float] | None
@@ -71,6 +74,11 @@ def replay(session: Path, tag: str, kin: Kinematics, sphere: tuple[np.ndarray, f
     sums: list[np.ndarray] = []
     errors: list[float] = []
     unknown_sets: dict[int, list[int]] = {}
+    # reference: each reading through its sensor's pose of the cycle it arrived in
+    ref = np.full((layout.n_sensors, 3), np.nan)
+    ref_t = np.full(layout.n_sensors, np.nan)
+    fids = [kin.frame_id(link) for link in layout.sensor_link]
+    ref_errors: list[float] = []
     perception.open()  # listening before the first frame is sent
     try:
         arm.configure()
@@ -78,6 +86,15 @@ def replay(session: Path, tag: str, kin: Kinematics, sphere: tuple[np.ndarray, f
         while (status := arm.read(st)) is HalStatus.OK:
             kin.update(st.q)
             perception.update(st.t, kin)
+            src = perception.source
+            for j in np.flatnonzero(src.t_rx != ref_t):
+                T = kin.frame_transform(fids[j]) @ layout.sensor_mount[j]
+                d = src.raw_mm[j] / 1000.0
+                ref[j] = T[:3, 3] + d * T[:3, :3] @ layout.sensor_axis[j]
+                ref_t[j] = src.t_rx[j]
+            if cloud.n:
+                dev = cloud.valid_points - ref[cloud.sensor_ids[: cloud.n]]
+                ref_errors.append(float(np.abs(dev).max()))
             k = len(ts)
             ts.append(st.t)
             n_points.append(cloud.n)
@@ -99,7 +116,7 @@ def replay(session: Path, tag: str, kin: Kinematics, sphere: tuple[np.ndarray, f
         arm.shutdown()
         perception.close()
     return Run(np.array(ts), np.array(n_points), np.array(n_unknown), np.array(sums), errors,
-               counters, unknown_sets, arm)
+               counters, unknown_sets, arm, ref_errors)
 
 
 def test_replay_reproduces_the_live_sphere_run(tag: str, kin: Kinematics) -> None:
@@ -115,7 +132,10 @@ def test_replay_reproduces_the_live_sphere_run(tag: str, kin: Kinematics) -> Non
     np.testing.assert_allclose(run.t, np.arange(1000) * 0.001, atol=1e-12)
     np.testing.assert_array_equal(run.n_points, exp["n_points"])
     np.testing.assert_array_equal(run.n_unknown, exp["n_unknown"])
-    np.testing.assert_allclose(run.point_sum, exp["point_sum"], atol=1e-9)
+    # every point is its reading at the pose of the cycle it arrived in (measurement time).
+    # (expected.npz's point_sum was recorded when stored readings were re-projected through
+    # the current pose every cycle, so only its counts still describe this localizer.)
+    assert len(run.ref_errors) > 500 and max(run.ref_errors) < 1e-9
     assert run.counters == doc["expected"]["counters"]
     assert run.counters["accepted"] == run.counters["frames"] > 2800
     assert run.arm.commands_ignored == 1000
@@ -147,15 +167,44 @@ def test_replay_reproduces_faults_and_imu(tag: str, kin: Kinematics, tmp_path: P
     emu = doc["expected"]["emulator"]
     assert run.counters["crc"] == emu["corrupted"] > 0
     assert run.counters["lost"] > 0
-    # skind replay on one bus's log decodes the same frames through the same driver
+    # skind replay on one bus's log, with the session's own layout, decodes the same frames
+    # through the same driver
+    layout = resolve_layout(SkinConfig.model_validate(doc["skin"]))
+    on_bus0 = [u for u in layout.units if u.bus == 0]
+    cfg = tmp_path / "session-skin.toml"
+    cfg.write_text(f"[skin]\n{_toml_table(doc['skin'])}\n", encoding="utf-8")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     res = subprocess.run(
-        [sys.executable, "-m", "skind", "replay", str(session / "can_skin0.log"), "--bus", "skin0"],
+        [sys.executable, "-m", "skind", "replay", str(session / "can_skin0.log"), "--bus", "skin0",
+         "--config", str(cfg)],
         capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120, check=True,
     )
     out = json.loads(res.stdout)
-    assert out["counters"]["crc"] > 0 and out["units_seen"] == 13 and out["sensors_seen"] == 81
+    assert out["counters"]["crc"] > 0 and out["units_seen"] == len(on_bus0)
+    assert out["sensors_seen"] == sum(u.n_sensors for u in on_bus0) > 0
     assert out["counters"]["frames"] == doc["buses"][0]["frames"]
+    assert out["counters"]["unit"] == 0  # every unit of the log is in the layout
+
+
+def _toml_value(v: object) -> str:
+    """A JSON-like value as a TOML value (inline tables; None keys are left out)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()
+                               if x is not None) + "}"
+    raise TypeError(f"no TOML for {v!r}")
+
+
+def _toml_table(d: dict[str, object]) -> str:
+    """The body of a TOML table: one ``key = value`` line per non-None entry."""
+    return "\n".join(f"{k} = {_toml_value(v)}" for k, v in d.items() if v is not None)
 
 
 def test_replay_backend_is_registered_and_checks_its_input(tmp_path: Path) -> None:
@@ -205,6 +254,8 @@ def test_record_then_replay_round_trip(
     world.add_sphere(0.12, (0.0, 0.40, 0.60))
     q0 = np.array(PANDA_Q_READY)
     live_counts: list[tuple[int, int]] = []
+    live_sums: list[np.ndarray] = []
+    replayed_sums: list[np.ndarray] = []
     try:
         for k in range(150):
             t = round(k * 0.001, 9)
@@ -212,6 +263,7 @@ def test_record_then_replay_round_trip(
             kin.update(q)
             live.update(t, kin)
             live_counts.append((cloud.n, live.n_unknown))
+            live_sums.append(cloud.valid_points.sum(axis=0))
             rec.record_joints(t, q, np.zeros(7))
             t1 = round((k + 1) * 0.001, 9)
             world.set_joints((q0 + np.array([0.3 * t1, 0, 0, 0, 0, 0, 0])).tolist())
@@ -241,12 +293,14 @@ def test_record_then_replay_round_trip(
             kin.update(st.q)
             perception.update(st.t, kin)
             replayed.append((cloud.n, perception.n_unknown))
+            replayed_sums.append(cloud.valid_points.sum(axis=0))
             arm.write(np.zeros(7))
             arm.advance()
     finally:
         arm.shutdown()
         perception.close()
     assert replayed == live_counts
+    np.testing.assert_allclose(replayed_sums, live_sums, atol=1e-12)
     assert any(n for n, _ in live_counts)
 
 
