@@ -246,8 +246,20 @@ class SkinEmulator:
         corrupt_rate: float = 0.0,
         firmware_version: int = 0x0100,
         owns_buses: bool = False,
+        fov: float = 0.0,
+        fov_rays: int = 0,
     ) -> None:
+        if fov < 0.0 or fov >= math.pi or fov_rays < 0:
+            raise ValueError(f"field of view {fov} rad with {fov_rays} rays is not a cone")
         self.world = world
+        #: full cone angle (rad) of every sensor's field of view, sampled by ``fov_rays`` rays
+        #: on a cone at 0.7 x the half angle around the beam (0 rays: a pencil beam). Like a
+        #: real time-of-flight sensor, a reading is the range of the nearest target in the
+        #: cone; off-axis rays that hit the robot itself or the floor are ignored (a layout
+        #: keeps its own body out of the sensors' view, and an off-axis floor hit would put the
+        #: on-axis point above the floor filter; the on-axis ray still reports such hits).
+        self.fov = float(fov)
+        self.fov_rays = int(fov_rays) if fov > 0.0 else 0
         self.units = tuple(units)
         self.buses = list(buses)
         self.owns_buses = owns_buses
@@ -311,15 +323,20 @@ class SkinEmulator:
         self._u_from: list[list[list[float]]] = []
         self._u_to: list[list[list[float]]] = []
         inertial: dict[int, tuple[FloatArray, FloatArray]] = {}
+        m = 1 + self.fov_rays  # rays per sensor: the beam, then the cone's
         for k, u in enumerate(self.units):
             if u.link_index not in inertial:
                 inertial[u.link_index] = self._inertial_frame(u.link_index)
             p_i, R_i = inertial[u.link_index]
             a = self._u_a[k] / np.linalg.norm(self._u_a[k], axis=1, keepdims=True)
-            start = (self._u_p[k] - p_i) @ R_i  # R_iᵀ (x - p_i), row by row
-            stop = (self._u_p[k] + np.asarray(u.max_range, float)[:, None] * a - p_i) @ R_i
+            dirs = _cone_directions(a, 0.7 * self.fov / 2.0, self.fov_rays)  # (n, m, 3)
+            p = np.repeat(self._u_p[k], m, axis=0)
+            rng = np.repeat(np.asarray(u.max_range, float), m)[:, None]
+            start = (p - p_i) @ R_i  # R_iᵀ (x - p_i), row by row
+            stop = (p + rng * dirs.reshape(-1, 3) - p_i) @ R_i
             self._u_from.append(start.tolist())
             self._u_to.append(stop.tolist())
+        self._rays_per_sensor = m
 
         # schedules (s): per stream a heap of (next due time, unit); phases set at the first
         # tick. A unit's period is the same for every one of its due times.
@@ -526,23 +543,35 @@ class SkinEmulator:
                 froms, tos, parentObjectUniqueId=w.robot, parentLinkIndex=link,
                 physicsClientId=w.client,
             )
+            m = self._rays_per_sensor
             if len(ks) == 1:
                 hits_of[ks[0]] = hits
             else:
                 i = 0
                 for k in ks:
-                    hits_of[k] = hits[i : i + n_of[k]]
-                    i += n_of[k]
+                    hits_of[k] = hits[i : i + m * n_of[k]]
+                    i += m * n_of[k]
             n_rays += len(hits)
         self.stats.rays += n_rays
-        noise = self._noise_rng.standard_normal(n_rays).tolist()
+        m = self._rays_per_sensor
+        robot = w.robot
+        floor = -2 if w.floor_body is None else w.floor_body
+        noise = self._noise_rng.standard_normal(n_rays // m).tolist()
         stuck = self.stuck_sensors
         i = 0
         for k in active:  # noise in unit order, as the units are due
             mx, mn, res, sig = self._u_par[k]
             first = self.units[k].first_index
             codes: list[int] = []
-            for s, h in enumerate(hits_of[k]):
+            hk = hits_of[k]
+            for s in range(n_of[k]):
+                h = hk[m * s]
+                if m > 1:  # the nearest hit in the cone; off-axis self-hits are ignored
+                    for j in range(m * s + 1, m * s + m):
+                        hj = hk[j]
+                        b = hj[0]
+                        if b >= 0 and b != robot and b != floor and (h[0] < 0 or hj[2] < h[2]):
+                            h = hj
                 if stuck and (first + s) in stuck:
                     codes.append(DIST_FAULT)
                 elif h[0] < 0:
@@ -679,3 +708,25 @@ class SkinEmulator:
 def _int16(v: FloatArray, lsb: float) -> tuple[int, int, int]:
     q = np.clip(np.rint(v / lsb), -0x8000, _I16).astype(np.int64)
     return int(q[0]), int(q[1]), int(q[2])
+
+
+def _cone_directions(axes: FloatArray, half_angle: float, n: int) -> FloatArray:
+    """(k, 1 + n, 3) unit directions: each axis, then ``n`` rays at ``half_angle`` (rad) around it."""
+    k = len(axes)
+    out = np.empty((k, 1 + n, 3))
+    out[:, 0] = axes
+    if n == 0:
+        return out
+    for i, a in enumerate(axes):
+        # any unit vector orthogonal to a, then the second of the pair
+        helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        u = np.cross(a, helper)
+        u /= np.linalg.norm(u)
+        v = np.cross(a, u)
+        for j in range(n):
+            phi = 2.0 * math.pi * j / n
+            d = math.cos(half_angle) * a + math.sin(half_angle) * (
+                math.cos(phi) * u + math.sin(phi) * v
+            )
+            out[i, 1 + j] = d / np.linalg.norm(d)
+    return out

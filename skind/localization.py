@@ -83,6 +83,14 @@ SelfFilter = Callable[[FloatArray], BoolArray]
 """``f(points (m, 3) base frame) -> (m,) bool``: True for the points to drop (on the robot)."""
 
 
+#: approach speeds (m/s) outside (-VELOCITY_MAX, -VELOCITY_DEADBAND) are taken as 0: above the
+#: maximum the beam jumped to another object, under the deadband it is range noise
+VELOCITY_MAX = 2.0
+VELOCITY_DEADBAND = 0.03
+#: weight of the newest difference in the smoothed approach speed
+VELOCITY_ALPHA = 0.5
+
+
 class Localizer:
     """Measurement-time sensor poses and points, per-sensor states and the obstacle cloud.
 
@@ -211,6 +219,15 @@ class Localizer:
         self._mv_code = self._code.data
         self._mv_pub = self._pub.data
         self._mv_ns = self._not_self.data
+        #: approach velocity (m/s, base frame) of each stored point, along its beam: the change
+        #: of the world point between two consecutive readings of the same sensor, projected on
+        #: the beam (so the sensor's own motion cancels), smoothed, approach only (receding is
+        #: taken as 0: never loosen a constraint on noise); 0 for a first reading or a jump.
+        self.velocities = np.zeros((n, 3))
+        self._vr: list[float] = [0.0] * n
+        self._mv_vel = self.velocities.reshape(-1).data
+        #: readings further apart than this (s) are not differenced (a gap, not a stream)
+        self.velocity_dt_max = 2.5 / max(layout.rates.prox_rate_hz, 1e-9)
 
     # -- placement ---------------------------------------------------------------------------
     def _runs(self, idx: list[int]) -> list[tuple[int, int]]:
@@ -259,6 +276,9 @@ class Localizer:
             np.matmul(L[2 * a : 2 * b], h[:3].T, out=OB[2 * a : 2 * b])
         np.copyto(self._raw_placed, raw_mm)  # every row whose code changed is in idx
         np.copyto(self.t_placed, t_rx)
+        self.velocities[idx] = 0.0  # a batch (first update, a gap): no stream to difference
+        for i in idx.tolist():
+            self._vr[i] = 0.0
         raw = self._raw_placed
         np.multiply(raw, 0.001, out=self.distances)
         p = np.multiply(self.beams, self._d_col, out=self.points)
@@ -310,6 +330,10 @@ class Localizer:
         isfinite = math.isfinite
         il = idx.tolist()
         raws = raw_mm.tolist()
+        t_old = self.t_placed.tolist()
+        t_new = t_rx.tolist()
+        vr_list, mvel = self._vr, self._mv_vel
+        dt_max = self.velocity_dt_max
         cand: list[int] = []
         for a, b in self._runs(il):
             (r0, r1, r2, t0), (r3, r4, r5, t1), (r6, r7, r8, t2), _ = (
@@ -337,9 +361,6 @@ class Localizer:
                 mob[k + 4] = by
                 mob[k + 5] = bz
                 k = 3 * i
-                mpt[k] = qx
-                mpt[k + 1] = qy
-                mpt[k + 2] = qz
                 md[i] = d
                 if lut is not None:
                     code = lut[c]
@@ -349,6 +370,20 @@ class Localizer:
                         FREE if c > hi and c != DIST_FAULT else UNKNOWN)
                 mcode[i] = code
                 ok = code == POINT and isfinite(qx + qy + qz) and qz >= floor
+                vr = 0.0
+                dt = t_new[i] - t_old[i]
+                if ok and mpub[i] and 0.0 < dt <= dt_max:
+                    step = (qx - mpt[k]) * bx + (qy - mpt[k + 1]) * by + (qz - mpt[k + 2]) * bz
+                    v = step / dt
+                    if -VELOCITY_MAX < v < -VELOCITY_DEADBAND:
+                        vr = VELOCITY_ALPHA * v + (1.0 - VELOCITY_ALPHA) * vr_list[i]
+                vr_list[i] = vr
+                mpt[k] = qx
+                mpt[k + 1] = qy
+                mpt[k + 2] = qz
+                mvel[k] = vr * bx
+                mvel[k + 1] = vr * by
+                mvel[k + 2] = vr * bz
                 mpub[i] = ok
                 mns[i] = True
                 if ok:
@@ -382,7 +417,7 @@ class Localizer:
                 reading.
             now: the loop clock (s).
             cloud: filled in place (points in m, base frame, at measurement time; sensor ids =
-                global indices; velocities zero; ``t`` = newest receive time among its
+                global indices; velocities = approach velocities along the beams (m/s); ``t`` = newest receive time among its
                 points, else ``now``).
 
         """
@@ -411,7 +446,7 @@ class Localizer:
         if n < kidx.size:
             kidx = kidx[:n]
         np.take(self.points, kidx, axis=0, out=cloud.points[:n])
-        cloud.velocities[:n] = 0.0
+        np.take(self.velocities, kidx, axis=0, out=cloud.velocities[:n])
         cloud.sensor_ids[:n] = kidx
         cloud.n = n
         cloud.t = float(t_rx[kidx].max()) if n else float(now)

@@ -221,6 +221,11 @@ class SkinEmulatorConfig(Model):
     drop_rate: float = Field(default=0.0, ge=0.0, le=1.0)
     #: probability that a frame arrives with a flipped bit (the receiver's CRC drops it).
     corrupt_rate: float = Field(default=0.0, ge=0.0, le=1.0)
+    #: full field-of-view angle of the emulated time-of-flight sensors (deg; VL53L1X-like 25);
+    #: a reading is the nearest target in the cone. 0 gives pencil beams.
+    fov_deg: float = Field(default=25.0, ge=0.0, lt=90.0)
+    #: rays sampling the cone around each beam (besides the beam itself).
+    fov_rays: int = Field(default=6, ge=0, le=32)
 
 
 # -- the default layout ----------------------------------------------------------------------
@@ -288,15 +293,26 @@ def _hand_unit(uid: int, sensors: tuple[SensorMount, ...]) -> UnitConfig:
 
 
 #: 12 sensors on the hand (panda_hand frame: x across the palm, y along the finger travel, z
-#: towards the fingertips): 4 looking forward (+x), 2 out of each end of the hand (+-y), 4
-#: towards the fingertips (+z) just outside the fingers' travel (backward-looking ones would see
-#: the wrist). Without them the hand and the space in front of the
+#: towards the fingertips): 3 looking forward (+x), 3 backward (-x) tilted 40° towards the
+#: fingertips (level ones would see the wrist), one out of each end of the hand (+-y), and 4
+#: towards the fingertips (+z) just outside the fingers' travel. Without them the hand and the space in front of the
 #: fingertips, where most contacts happen, would be blind.
+_BACK_TILT = math.radians(40.0)
+
 DEFAULT_UNITS: tuple[UnitConfig, ...] = (
-    _hand_unit(100, tuple(SensorMount(xyz=(0.040, y, 0.035), rpy=(0.0, _H, 0.0))
-                          for y in (-0.075, -0.025, 0.025, 0.075))),
-    _hand_unit(101, tuple(SensorMount(xyz=(x, s * 0.106, 0.035), rpy=(-s * _H, 0.0, 0.0))
-                          for s in (-1.0, 1.0) for x in (-0.02, 0.02))),
+    _hand_unit(100, (
+        *(SensorMount(xyz=(0.040, y, 0.035), rpy=(0.0, _H, 0.0)) for y in (-0.07, 0.0, 0.07)),
+        SensorMount(xyz=(0.0, -0.106, 0.035), rpy=(_H, 0.0, 0.0)),
+    )),
+    _hand_unit(101, (
+        # backward-sideways, tilted towards the fingertips, so that the wrist and the
+        # robot's own base stay out of view; one more towards the fingertips, tilted back
+        *(SensorMount(xyz=(-0.034, s * 0.07, 0.055),
+                      rpy=(0.0, -_H + _BACK_TILT, -s * math.pi / 4))
+          for s in (-1.0, 1.0)),
+        SensorMount(xyz=(-0.030, 0.0, 0.072), rpy=(0.0, -math.radians(20.0), 0.0)),
+        SensorMount(xyz=(0.0, 0.106, 0.035), rpy=(-_H, 0.0, 0.0)),
+    )),
     _hand_unit(102, tuple(SensorMount(xyz=(x, y, 0.075))
                           for x in (-0.02, 0.02) for y in (-0.085, 0.085))),
 )
@@ -859,5 +875,6 @@ def make_emulator(resolved: ResolvedLayout, world: SimWorld, skin: SkinConfig) -
         imu_rate_hz=skin.rates.imu_rate_hz, imu_streaming=skin.rates.imu_streaming,
         status_rate_hz=skin.rates.status_rate_hz, seed=skin.seed,
         drop_rate=skin.emulator.drop_rate, corrupt_rate=skin.emulator.corrupt_rate,
-        owns_buses=True,
+        owns_buses=True, fov=math.radians(skin.emulator.fov_deg),
+        fov_rays=skin.emulator.fov_rays,
     )
