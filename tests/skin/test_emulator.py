@@ -361,3 +361,30 @@ def test_readings_follow_the_links_of_a_dynamic_world(skin_cfg: SkinConfig) -> N
         for bus in listen:
             bus.shutdown()
         world.close()
+
+
+@pytest.mark.parametrize("fov_deg", [0.0, 25.0])
+def test_field_of_view_sees_an_off_axis_target_at_its_nearest_range(
+    world: SimWorld, kin: Kinematics, skin_cfg: SkinConfig, fov_deg: float
+) -> None:
+    """A small sphere 7° off a sensor's beam: a pencil beam misses it; a 25° cone reports it
+    at its nearest range, never farther than the sphere's surface along the cone."""
+    r = Rig(world, kin, skin_cfg, seed=1, fov=np.radians(fov_deg), fov_rays=6)
+    try:
+        r.run(0.05)
+        s = 120  # a forearm sensor
+        o, a = r.loc.origins[s].copy(), r.loc.beams[s].copy()
+        u = np.cross(a, [0.0, 0.0, 1.0])
+        u /= np.linalg.norm(u)
+        centre = o + 0.30 * (np.cos(np.radians(7.0)) * a + np.sin(np.radians(7.0)) * u)
+        world.add_sphere(0.03, centre.tolist())  # 5.7° seen from the sensor
+        r.run(0.05)
+        code = int(r.source.raw_mm[s])
+        if fov_deg == 0.0:
+            assert code == 0xFFFF  # free: the beam passes beside the sphere
+        else:
+            d = code / 1000.0
+            assert 0.30 - 0.03 - 0.01 <= d <= 0.30 - 0.03 + 0.02
+            assert s in r.cloud.sensor_ids[: r.cloud.n]
+    finally:
+        r.close()

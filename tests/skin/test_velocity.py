@@ -1,0 +1,49 @@
+"""Obstacle approach velocity from consecutive readings of the same sensor."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from skind.kinematics import Kinematics
+from skind.localization import Localizer
+from skind.skin_layout import SkinConfig, resolve_layout
+from skind.types import ObstacleCloud
+from tests.skin.conftest import Q_HOME
+
+
+def test_approaching_target_gets_an_approach_velocity_receding_gets_none(kin: Kinematics) -> None:
+    layout = resolve_layout(SkinConfig())
+    loc = Localizer(layout, kin)
+    cloud = ObstacleCloud(256)
+    kin.update(Q_HOME)
+    n = layout.n_sensors
+    raw = np.full(n, 0xFFFF, dtype=np.uint16)
+    t_rx = np.zeros(n)
+    loc.update_poses(kin)
+    s = next(i for i in range(n) if (loc.origins[i] + 0.6 * loc.beams[i])[2] > 0.2)
+    period = 1.0 / layout.rates.prox_rate_hz
+    t = 0.0
+    speeds = []
+    for k in range(8):  # a target approaching sensor s at 0.2 m/s
+        t = k * period
+        raw[s] = round(1000 * (0.50 - 0.2 * t))
+        t_rx[s] = t
+        loc.update(kin, raw, t_rx, t, cloud)
+        i = list(cloud.sensor_ids[: cloud.n]).index(s)
+        speeds.append(float(cloud.velocities[i] @ loc.beams[s]))
+    assert speeds[0] == 0.0  # first reading: nothing to difference
+    assert -0.25 < speeds[-1] < -0.15  # approaching along the beam at about 0.2 m/s
+    for k in range(8, 12):  # it recedes: never loosen a constraint on a receding estimate
+        t = k * period
+        raw[s] = round(1000 * (0.50 + 0.2 * (t - 7 * period)))
+        t_rx[s] = t
+        loc.update(kin, raw, t_rx, t, cloud)
+    i = list(cloud.sensor_ids[: cloud.n]).index(s)
+    assert float(cloud.velocities[i] @ loc.beams[s]) == 0.0
+    # a jump to another object (beyond 2 m/s) is not a velocity
+    t += period
+    raw[s] = 100
+    t_rx[:] = t
+    loc.update(kin, raw, t_rx, t, cloud)
+    i = list(cloud.sensor_ids[: cloud.n]).index(s)
+    assert float(np.abs(cloud.velocities[i]).max()) == 0.0
