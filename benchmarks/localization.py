@@ -59,14 +59,22 @@ def main() -> None:
     ap.add_argument("--cycles", type=int, default=10000)
     ap.add_argument("--gc", action="store_true", help="leave the garbage collector on")
     ap.add_argument("--recorder", action="store_true", help="attach a session recorder")
-    ap.add_argument("--self-filter", action="store_true",
-                    help="the daemon's self filter (body capsules + margin)")
+    ap.add_argument(
+        "--self-filter",
+        action="store_true",
+        help="the daemon's self filter (body capsules + margin)",
+    )
     args = ap.parse_args()
 
     tag = uuid.uuid4().hex[:8]
     base = SkinConfig()
-    cfg = base.model_copy(update={"buses": tuple(
-        b.model_copy(update={"channel": f"bench-{b.channel}-{tag}"}) for b in base.buses)})
+    cfg = base.model_copy(
+        update={
+            "buses": tuple(
+                b.model_copy(update={"channel": f"bench-{b.channel}-{tag}"}) for b in base.buses
+            )
+        }
+    )
     layout = resolve_layout(cfg)
     q0 = np.array(PANDA_Q_READY)
     world = SimWorld(resolve_urdf(URDF), JOINTS, q0.tolist(), kinematic=True)
@@ -88,8 +96,12 @@ def main() -> None:
     recorder = (
         Recorder(f"{tmp.name}/session", source_buses(layout), JOINTS) if args.recorder else None
     )
-    emu = SkinEmulator(world, emulated_units(layout, world.link_index),
-                       open_emulator_buses([b.channel for b in layout.buses]), owns_buses=True)
+    emu = SkinEmulator(
+        world,
+        emulated_units(layout, world.link_index),
+        open_emulator_buses([b.channel for b in layout.buses]),
+        owns_buses=True,
+    )
     loc = perception.localizer
     src = perception.source
     a = np.array([0.25, 0, 0, 0.2, 0, 0, 0])
@@ -139,20 +151,28 @@ def main() -> None:
         world.close()
         tmp.cleanup()
     s = emu.stats
-    print(f"skin benchmark: {layout.n_sensors} sensors, {len(layout.units)} units, "
-          f"{args.cycles} cycles at 1 kHz (sim time), gc {'on' if args.gc else 'off'}, "
-          f"recorder {'on' if recorder is not None else 'off'}, "
-          f"self filter {'on' if args.self_filter else 'off'}")
+    print(
+        f"skin benchmark: {layout.n_sensors} sensors, {len(layout.units)} units, "
+        f"{args.cycles} cycles at 1 kHz (sim time), gc {'on' if args.gc else 'off'}, "
+        f"recorder {'on' if recorder is not None else 'off'}, "
+        f"self filter {'on' if args.self_filter else 'off'}"
+    )
     print(f"  poll (2 virtual buses)   {_pct(t_poll)}")
-    print(f"  localize   ({layout.n_sensors} sensors) {_pct(t_loc)}   "
-          f"({placed / args.cycles:.1f} placed per cycle)")
+    print(
+        f"  localize   ({layout.n_sensors} sensors) {_pct(t_loc)}   "
+        f"({placed / args.cycles:.1f} placed per cycle)"
+    )
     print(f"  perception (poll+locate) {_pct(t_per)}")
-    print(f"  emulator tick            {_pct(t_emu)}   "
-          f"({s.frames / (args.cycles + warm):.2f} frames, "
-          f"{s.rays / (args.cycles + warm):.1f} rays per tick)")
+    print(
+        f"  emulator tick            {_pct(t_emu)}   "
+        f"({s.frames / (args.cycles + warm):.2f} frames, "
+        f"{s.rays / (args.cycles + warm):.1f} rays per tick)"
+    )
     print(f"  skin loop (kin+perc+emu) {_pct(t_loop)}")
-    print(f"  last cycle: {cloud.n} points, {loc.n_unknown} unknown sensors, "
-          f"counters {src.counters().as_dict()}")
+    print(
+        f"  last cycle: {cloud.n} points, {loc.n_unknown} unknown sensors, "
+        f"counters {src.counters().as_dict()}"
+    )
 
 
 if __name__ == "__main__":

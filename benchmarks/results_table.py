@@ -32,8 +32,21 @@ def main() -> None:
     commands: list[str] = []
     for c in CONTROLLERS:
         js = args.work / f"results-{c}.json"
-        cmd = [sys.executable, "-m", "skind", "bench", *args.paths, "--controller", c,
-               "--json", str(js), "--out", str(args.work / "plots"), "--jobs", str(args.jobs)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "skind",
+            "bench",
+            *args.paths,
+            "--controller",
+            c,
+            "--json",
+            str(js),
+            "--out",
+            str(args.work / "plots"),
+            "--jobs",
+            str(args.jobs),
+        ]
         commands.append("skind " + " ".join(cmd[3:]))
         t0 = time.perf_counter()
         run = subprocess.run(cmd, capture_output=True, text=True, check=True)
@@ -70,8 +83,10 @@ def main() -> None:
             )
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "Run summaries:", ""] + [f"- {c}: {s}" for c, s in summaries.items()]
-    lines += ["", "Cycle compute times per scenario are in the JSON files "
-              f"(`{args.work}/results-*.json`)."]
+    lines += [
+        "",
+        f"Cycle compute times per scenario are in the JSON files (`{args.work}/results-*.json`).",
+    ]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out}")

@@ -302,9 +302,7 @@ def _virtual_queue(bus: can.BusABC) -> queue.Queue[can.Message] | None:
     return q if isinstance(q, queue.Queue) else None
 
 
-def _drain_virtual(
-    r: BusReader, q: queue.Queue[can.Message], now: float, limit: int
-) -> int:
+def _drain_virtual(r: BusReader, q: queue.Queue[can.Message], now: float, limit: int) -> int:
     """Drain a virtual bus like ``BusReader.drain``, without its final, empty ``recv``.
 
     Same contract: at most ``limit`` frames read, each fed with ``now`` (or its own timestamp

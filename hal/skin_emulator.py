@@ -171,9 +171,7 @@ class _Frame(can.Message):
 
 
 def _frame(arbitration_id: int) -> _Frame:
-    return _Frame(
-        arbitration_id=arbitration_id, is_extended_id=False, dlc=8, data=bytearray(8)
-    )
+    return _Frame(arbitration_id=arbitration_id, is_extended_id=False, dlc=8, data=bytearray(8))
 
 
 def open_emulator_buses(
@@ -294,9 +292,13 @@ class SkinEmulator:
         axes = np.concatenate([u.sensor_axis for u in self.units]) if nu else np.zeros((0, 3))
         self._p_local = mounts[:, :3, 3].copy()
         self._a_local = np.einsum("nij,nj->ni", mounts[:, :3, :3], axes)
-        self._row_link = np.concatenate(
-            [np.full(u.n_sensors, self._link_slot[k]) for k, u in enumerate(self.units)]
-        ) if nu else np.zeros(0, np.int64)
+        self._row_link = (
+            np.concatenate(
+                [np.full(u.n_sensors, self._link_slot[k]) for k, u in enumerate(self.units)]
+            )
+            if nu
+            else np.zeros(0, np.int64)
+        )
         self._unit_mount = np.array([u.mount for u in self.units]).reshape(nu, 4, 4)
         # per unit, for the hot path: sensor origins and beams in the link frame, ranges and
         # noise as plain lists
@@ -493,8 +495,9 @@ class SkinEmulator:
         R = np.array(pb.getMatrixFromQuaternion(orn, physicsClientId=w.client)).reshape(3, 3)
         return np.array(pos, dtype=float), R
 
-    def _link_pose(self, link_index: int, cache: dict[int, tuple[FloatArray, FloatArray]]
-                   ) -> tuple[FloatArray, FloatArray]:
+    def _link_pose(
+        self, link_index: int, cache: dict[int, tuple[FloatArray, FloatArray]]
+    ) -> tuple[FloatArray, FloatArray]:
         """World position (3,) and rotation (3, 3) of a pybullet link frame (URDF frame)."""
         got = cache.get(link_index)
         if got is not None:
@@ -523,8 +526,9 @@ class SkinEmulator:
         # After stepSimulation, pybullet's link transforms and collision shapes lag the joint
         # positions by one step until a forward-kinematics pass; one pass updates every link
         # (resetJointState, the kinematic world, makes one itself; a second costs ~2 µs).
-        pb.getLinkState(w.robot, self._fk_link, computeForwardKinematics=1,
-                        physicsClientId=w.client)
+        pb.getLinkState(
+            w.robot, self._fk_link, computeForwardKinematics=1, physicsClientId=w.client
+        )
         # one rayTestBatch per link, in the link's inertial frame (pybullet places the rays)
         hits_of: dict[int, Sequence[Any]] = {}
         by_link: dict[int, list[int]] = {}
@@ -540,7 +544,10 @@ class SkinEmulator:
                     froms += self._u_from[k]
                     tos += self._u_to[k]
             hits = pb.rayTestBatch(
-                froms, tos, parentObjectUniqueId=w.robot, parentLinkIndex=link,
+                froms,
+                tos,
+                parentObjectUniqueId=w.robot,
+                parentLinkIndex=link,
                 physicsClientId=w.client,
             )
             m = self._rays_per_sensor
@@ -657,15 +664,22 @@ class SkinEmulator:
             if not self._unit_active(k):
                 continue
             u = self.units[k]
-            stuck = any(
-                (u.first_index + s) in self.stuck_sensors for s in range(u.n_sensors)
-            ) if self.stuck_sensors else False
+            stuck = (
+                any((u.first_index + s) in self.stuck_sensors for s in range(u.n_sensors))
+                if self.stuck_sensors
+                else False
+            )
             f = self._status_frames[k]
             ctr = self._status_ctr[k]
             self._status_ctr[k] = (ctr + 1) & 0xF
             _STATUS.pack_into(
-                f.data, 0, int(UnitState.OK), u.n_sensors, self.firmware_version,
-                1 if stuck else 0, ctr,
+                f.data,
+                0,
+                int(UnitState.OK),
+                u.n_sensors,
+                self.firmware_version,
+                1 if stuck else 0,
+                ctr,
             )
             self._send(u.bus, f, t, "STATUS")
 
@@ -711,7 +725,7 @@ def _int16(v: FloatArray, lsb: float) -> tuple[int, int, int]:
 
 
 def _cone_directions(axes: FloatArray, half_angle: float, n: int) -> FloatArray:
-    """(k, 1 + n, 3) unit directions: each axis, then ``n`` rays at ``half_angle`` (rad) around it."""
+    """(k, 1 + n, 3) unit directions: each axis, then ``n`` rays ``half_angle`` (rad) off it."""
     k = len(axes)
     out = np.empty((k, 1 + n, 3))
     out[:, 0] = axes

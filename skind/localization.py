@@ -137,8 +137,8 @@ class Localizer:
         n = layout.n_sensors
         self.n_sensors = n
         self.stale_after = layout.stale_after
-        self.floor_z: float | None = layout.floor_z if floor_z == "layout" else (
-            None if floor_z is None else float(floor_z)
+        self.floor_z: float | None = (
+            layout.floor_z if floor_z == "layout" else (None if floor_z is None else float(floor_z))
         )
         self.self_filter = self_filter
         self.links = layout.links
@@ -167,15 +167,19 @@ class Localizer:
         self._block_end = block_end
         # range limits in the wire's mm codes: a POINT needs min_mm <= code <= max_mm (codes
         # above 0xFFFD are FREE/FAULT, so max_mm is clipped there)
-        self._min_mm = np.clip(
-            np.ceil(layout.min_range * 1000.0 - 1e-6), 0, 0xFFFD).astype(np.uint16)
-        self._max_mm = np.clip(
-            np.floor(layout.max_range * 1000.0 + 1e-6), 0, 0xFFFD).astype(np.uint16)
+        self._min_mm = np.clip(np.ceil(layout.min_range * 1000.0 - 1e-6), 0, 0xFFFD).astype(
+            np.uint16
+        )
+        self._max_mm = np.clip(np.floor(layout.max_range * 1000.0 + 1e-6), 0, 0xFFFD).astype(
+            np.uint16
+        )
         # the code -> state-if-fresh table when every sensor has the same limits (the usual
         # layout), else the state is classified per sensor with the limit arrays
         self._lut: NDArray[np.int8] | None = None
-        if n and np.all(self._min_mm == self._min_mm[0]) and np.all(
-            self._max_mm == self._max_mm[0]
+        if (
+            n
+            and np.all(self._min_mm == self._min_mm[0])
+            and np.all(self._max_mm == self._max_mm[0])
         ):
             lo, hi = int(self._min_mm[0]), int(self._max_mm[0])
             lut = np.full(_N_CODES, FREE, dtype=np.int8)
@@ -207,12 +211,15 @@ class Localizer:
         # stores cost tens of ns, where every numpy call costs microseconds once the rest of
         # the cycle (QP, pinocchio, bullet) has evicted numpy's code from the caches
         self._p_list: list[tuple[float, float, float]] = [
-            (float(x), float(y), float(z)) for x, y, z in M[:, :3, 3]]
+            (float(x), float(y), float(z)) for x, y, z in M[:, :3, 3]
+        ]
         self._a_list: list[tuple[float, float, float]] = [
-            (float(x), float(y), float(z)) for x, y, z in a_local]
+            (float(x), float(y), float(z)) for x, y, z in a_local
+        ]
         self._lut_list: list[int] | None = None if self._lut is None else self._lut.tolist()
         self._lim_list: list[tuple[int, int]] = list(
-            zip(self._min_mm.tolist(), self._max_mm.tolist(), strict=True))
+            zip(self._min_mm.tolist(), self._max_mm.tolist(), strict=True)
+        )
         self._mv_ob = self._OB.reshape(-1).data  # (views of the same, C-contiguous buffers)
         self._mv_pts = self.points.reshape(-1).data
         self._mv_d = self.distances.data
@@ -256,7 +263,10 @@ class Localizer:
         self._place(kin, self._all, self._raw_placed, self.t_placed)
 
     def _place(
-        self, kin: Kinematics, idx: NDArray[np.intp], raw_mm: NDArray[np.uint16],
+        self,
+        kin: Kinematics,
+        idx: NDArray[np.intp],
+        raw_mm: NDArray[np.uint16],
         t_rx: FloatArray,
     ) -> None:
         """Place the readings of sensors ``idx`` (sorted, non-empty) at the current pose.
@@ -313,7 +323,10 @@ class Localizer:
             pub &= ns
 
     def _place_few(
-        self, kin: Kinematics, idx: NDArray[np.intp], raw_mm: NDArray[np.uint16],
+        self,
+        kin: Kinematics,
+        idx: NDArray[np.intp],
+        raw_mm: NDArray[np.uint16],
         t_rx: FloatArray,
     ) -> None:
         """:meth:`_place` for a few readings, row by row in plain floats (same results).
@@ -336,9 +349,9 @@ class Localizer:
         dt_max = self.velocity_dt_max
         cand: list[int] = []
         for a, b in self._runs(il):
-            (r0, r1, r2, t0), (r3, r4, r5, t1), (r6, r7, r8, t2), _ = (
-                oMf[fids[slots[a]]].homogeneous.tolist()
-            )
+            (r0, r1, r2, t0), (r3, r4, r5, t1), (r6, r7, r8, t2), _ = oMf[
+                fids[slots[a]]
+            ].homogeneous.tolist()
             for i in range(a, b):
                 c = raws[i]
                 px, py, pz = pl[i]
@@ -366,8 +379,11 @@ class Localizer:
                     code = lut[c]
                 else:
                     lo, hi = lim[i]
-                    code = POINT if lo <= c <= hi else (
-                        FREE if c > hi and c != DIST_FAULT else UNKNOWN)
+                    code = (
+                        POINT
+                        if lo <= c <= hi
+                        else (FREE if c > hi and c != DIST_FAULT else UNKNOWN)
+                    )
                 mcode[i] = code
                 ok = code == POINT and isfinite(qx + qy + qz) and qz >= floor
                 vr = 0.0
@@ -417,8 +433,8 @@ class Localizer:
                 reading.
             now: the loop clock (s).
             cloud: filled in place (points in m, base frame, at measurement time; sensor ids =
-                global indices; velocities = approach velocities along the beams (m/s); ``t`` = newest receive time among its
-                points, else ``now``).
+                global indices; velocities = approach velocities along the beams (m/s);
+                ``t`` = newest receive time among its points, else ``now``).
 
         """
         ch = np.not_equal(t_rx, self.t_placed, out=self._changed)

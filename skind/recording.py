@@ -229,8 +229,11 @@ class Recorder:
                         self.buses, self.log_files, self._listeners, strict=True
                     )
                 ],
-                "joints": {"file": "joints.npz", "names": list(self.joint_names),
-                           "samples": int(rows.shape[0])},
+                "joints": {
+                    "file": "joints.npz",
+                    "names": list(self.joint_names),
+                    "samples": int(rows.shape[0]),
+                },
                 **self.manifest,
             }
             (self.out_dir / "session.json").write_text(

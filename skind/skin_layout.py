@@ -240,13 +240,29 @@ _ALONG_PLUS_Y: Vec3 = (-math.pi / 2, 0.0, 0.0)
 
 
 def _ring(
-    link: int, bus: str, count: int, z: float, r: float, arc_deg: tuple[float, float],
-    x0: float = 0.0, y0: float = 0.0, frame_rpy: Vec3 = (0.0, 0.0, 0.0), per_unit: int = 6,
+    link: int,
+    bus: str,
+    count: int,
+    z: float,
+    r: float,
+    arc_deg: tuple[float, float],
+    x0: float = 0.0,
+    y0: float = 0.0,
+    frame_rpy: Vec3 = (0.0, 0.0, 0.0),
+    per_unit: int = 6,
 ) -> RingSpec:
     a0, a1 = arc_deg
     return RingSpec(
-        link=f"panda_link{link}", bus=bus, count=count, z=z, r=r, theta0=_deg(a0),
-        arc=_deg(a1 - a0), x0=x0, y0=y0, frame_rpy=frame_rpy,
+        link=f"panda_link{link}",
+        bus=bus,
+        count=count,
+        z=z,
+        r=r,
+        theta0=_deg(a0),
+        arc=_deg(a1 - a0),
+        x0=x0,
+        y0=y0,
+        frame_rpy=frame_rpy,
         sensors_per_unit=min(per_unit, count) if count > per_unit else count,
     )
 
@@ -264,16 +280,53 @@ def _ring(
 DEFAULT_RINGS: tuple[RingSpec, ...] = (
     _ring(1, "skin0", 12, z=-0.130, r=0.076, arc_deg=(0, 360), y0=-0.010),
     _ring(2, "skin0", 12, z=0.170, r=0.066, arc_deg=(30, 345), y0=0.005, frame_rpy=_ALONG_MINUS_Y),
-    _ring(2, "skin0", 12, z=0.120, r=0.076, arc_deg=(30, 345), x0=0.005, y0=0.015,
-          frame_rpy=_ALONG_MINUS_Y),
-    _ring(2, "skin0", 9, z=0.070, r=0.082, arc_deg=(30, 345), x0=0.005, y0=0.035,
-          frame_rpy=_ALONG_MINUS_Y, per_unit=9),
+    _ring(
+        2,
+        "skin0",
+        12,
+        z=0.120,
+        r=0.076,
+        arc_deg=(30, 345),
+        x0=0.005,
+        y0=0.015,
+        frame_rpy=_ALONG_MINUS_Y,
+    ),
+    _ring(
+        2,
+        "skin0",
+        9,
+        z=0.070,
+        r=0.082,
+        arc_deg=(30, 345),
+        x0=0.005,
+        y0=0.035,
+        frame_rpy=_ALONG_MINUS_Y,
+        per_unit=9,
+    ),
     _ring(3, "skin0", 12, z=-0.100, r=0.072, arc_deg=(25, 335), x0=0.010, y0=0.005),
     _ring(3, "skin0", 12, z=-0.060, r=0.060, arc_deg=(100, 320)),
-    _ring(4, "skin1", 12, z=0.090, r=0.078, arc_deg=(40, 320), x0=-0.0675, y0=-0.010,
-          frame_rpy=_ALONG_PLUS_Y),
-    _ring(4, "skin1", 9, z=0.115, r=0.066, arc_deg=(30, 330), x0=-0.0775,
-          frame_rpy=_ALONG_PLUS_Y, per_unit=9),
+    _ring(
+        4,
+        "skin1",
+        12,
+        z=0.090,
+        r=0.078,
+        arc_deg=(40, 320),
+        x0=-0.0675,
+        y0=-0.010,
+        frame_rpy=_ALONG_PLUS_Y,
+    ),
+    _ring(
+        4,
+        "skin1",
+        9,
+        z=0.115,
+        r=0.066,
+        arc_deg=(30, 330),
+        x0=-0.0775,
+        frame_rpy=_ALONG_PLUS_Y,
+        per_unit=9,
+    ),
     _ring(4, "skin1", 9, z=0.030, r=0.068, arc_deg=(200, 320), y0=0.005, per_unit=9),
     _ring(5, "skin1", 12, z=-0.230, r=0.070, arc_deg=(25, 330), y0=0.010),
     _ring(5, "skin1", 12, z=-0.170, r=0.076, arc_deg=(25, 330), y0=0.025),
@@ -287,34 +340,48 @@ _H = math.pi / 2
 
 def _hand_unit(uid: int, sensors: tuple[SensorMount, ...]) -> UnitConfig:
     return UnitConfig(
-        id=uid, bus="skin1", link="panda_hand", mount=PoseMount(xyz=(0.0, 0.0, 0.0)),
+        id=uid,
+        bus="skin1",
+        link="panda_hand",
+        mount=PoseMount(xyz=(0.0, 0.0, 0.0)),
         sensors=sensors,
     )
 
 
 #: 12 sensors on the hand (panda_hand frame: x across the palm, y along the finger travel, z
-#: towards the fingertips): 3 looking forward (+x), 3 backward (-x) tilted 40° towards the
-#: fingertips (level ones would see the wrist), one out of each end of the hand (+-y), and 4
-#: towards the fingertips (+z) just outside the fingers' travel. Without them the hand and the space in front of the
-#: fingertips, where most contacts happen, would be blind.
+#: towards the fingertips): 3 looking forward (+x), 2 backward-sideways (-x, yawed 45° and
+#: tilted 40° towards the fingertips, so that the wrist and the robot's base stay out of view)
+#: and one towards the fingertips tilted back, one out of each end of the hand (+-y), and 4
+#: towards the fingertips (+z) just outside the fingers' travel. Without them the hand and the
+#: space in front of the fingertips, where most contacts happen, would be blind.
 _BACK_TILT = math.radians(40.0)
 
 DEFAULT_UNITS: tuple[UnitConfig, ...] = (
-    _hand_unit(100, (
-        *(SensorMount(xyz=(0.040, y, 0.035), rpy=(0.0, _H, 0.0)) for y in (-0.07, 0.0, 0.07)),
-        SensorMount(xyz=(0.0, -0.106, 0.035), rpy=(_H, 0.0, 0.0)),
-    )),
-    _hand_unit(101, (
-        # backward-sideways, tilted towards the fingertips, so that the wrist and the
-        # robot's own base stay out of view; one more towards the fingertips, tilted back
-        *(SensorMount(xyz=(-0.034, s * 0.07, 0.055),
-                      rpy=(0.0, -_H + _BACK_TILT, -s * math.pi / 4))
-          for s in (-1.0, 1.0)),
-        SensorMount(xyz=(-0.030, 0.0, 0.072), rpy=(0.0, -math.radians(20.0), 0.0)),
-        SensorMount(xyz=(0.0, 0.106, 0.035), rpy=(-_H, 0.0, 0.0)),
-    )),
-    _hand_unit(102, tuple(SensorMount(xyz=(x, y, 0.075))
-                          for x in (-0.02, 0.02) for y in (-0.085, 0.085))),
+    _hand_unit(
+        100,
+        (
+            *(SensorMount(xyz=(0.040, y, 0.035), rpy=(0.0, _H, 0.0)) for y in (-0.07, 0.0, 0.07)),
+            SensorMount(xyz=(0.0, -0.106, 0.035), rpy=(_H, 0.0, 0.0)),
+        ),
+    ),
+    _hand_unit(
+        101,
+        (
+            # backward-sideways, tilted towards the fingertips, so that the wrist and the
+            # robot's own base stay out of view; one more towards the fingertips, tilted back
+            *(
+                SensorMount(
+                    xyz=(-0.034, s * 0.07, 0.055), rpy=(0.0, -_H + _BACK_TILT, -s * math.pi / 4)
+                )
+                for s in (-1.0, 1.0)
+            ),
+            SensorMount(xyz=(-0.030, 0.0, 0.072), rpy=(0.0, -math.radians(20.0), 0.0)),
+            SensorMount(xyz=(0.0, 0.106, 0.035), rpy=(-_H, 0.0, 0.0)),
+        ),
+    ),
+    _hand_unit(
+        102, tuple(SensorMount(xyz=(x, y, 0.075)) for x in (-0.02, 0.02) for y in (-0.085, 0.085))
+    ),
 )
 
 DEFAULT_BUSES: tuple[SkinBus, ...] = (
@@ -601,13 +668,15 @@ def resolve_layout(
             ids = range(ring.first_unit_id, ring.first_unit_id + len(chunks))
             if ids.stop - 1 > MAX_UNIT_ID:
                 raise ConfigError(
-                    path, f"{pre}rings[{i}].first_unit_id",
+                    path,
+                    f"{pre}rings[{i}].first_unit_id",
                     f"{len(chunks)} units from id {ring.first_unit_id} exceed id {MAX_UNIT_ID}",
                 )
             clash = sorted(set(ids) & used[b])
             if clash:
                 raise ConfigError(
-                    path, f"{pre}rings[{i}].first_unit_id",
+                    path,
+                    f"{pre}rings[{i}].first_unit_id",
                     f"unit ids {clash} are used twice on bus {ring.bus!r}",
                 )
             used[b].update(ids)
@@ -630,8 +699,13 @@ def resolve_layout(
             links_seen.append(link)
 
     def add_unit(
-        unit_id: int, b: int, link: str, mount: FloatArray, sensors: list[FloatArray],
-        par: SensorParams, prox_rate: float,
+        unit_id: int,
+        b: int,
+        link: str,
+        mount: FloatArray,
+        sensors: list[FloatArray],
+        par: SensorParams,
+        prox_rate: float,
     ) -> None:
         first = len(s_link)
         index = len(units)
@@ -643,9 +717,7 @@ def resolve_layout(
             s_slot.append(slot)
             s_bus.append(b)
             s_par.append((par.min_range, par.max_range, par.resolution, par.noise_sigma))
-        units.append(
-            ResolvedUnit(index, unit_id, b, link, mount, first, len(sensors), prox_rate)
-        )
+        units.append(ResolvedUnit(index, unit_id, b, link, mount, first, len(sensors), prox_rate))
 
     for i, ring in enumerate(cfg.rings):
         key = f"{pre}rings[{i}]"
@@ -677,7 +749,12 @@ def resolve_layout(
         mount = _mount_matrix(u.mount)
         sensors = [mount @ pose_matrix(s.xyz, s.rpy) for s in u.sensors]
         add_unit(
-            u.id, bus_idx[u.bus], u.link, mount, sensors, u.sensor or cfg.sensor,
+            u.id,
+            bus_idx[u.bus],
+            u.link,
+            mount,
+            sensors,
+            u.sensor or cfg.sensor,
             u.prox_rate_hz or cfg.rates.prox_rate_hz,
         )
 
@@ -701,7 +778,14 @@ def resolve_layout(
             )
         buses.append(
             ResolvedBus(
-                b, spec.name, spec.interface, spec.channel, spec.bitrate, members, fps, load,
+                b,
+                spec.name,
+                spec.interface,
+                spec.channel,
+                spec.bitrate,
+                members,
+                fps,
+                load,
                 load_imu,
             )
         )
@@ -728,8 +812,14 @@ def resolve_layout(
         rates=cfg.rates,
     )
     for arr in (
-        layout.sensor_mount, layout.sensor_axis, layout.sensor_unit, layout.sensor_slot,
-        layout.sensor_bus, layout.min_range, layout.max_range, layout.resolution,
+        layout.sensor_mount,
+        layout.sensor_axis,
+        layout.sensor_unit,
+        layout.sensor_slot,
+        layout.sensor_bus,
+        layout.min_range,
+        layout.max_range,
+        layout.resolution,
         layout.noise_sigma,
     ):
         arr.setflags(write=False)
@@ -800,8 +890,9 @@ def parse_skin_config(data: dict[str, Any], path: Path | str | None = None) -> S
 def unit_specs(resolved: ResolvedLayout, bus: int) -> tuple[UnitSpec, ...]:
     """Return the driver's ``UnitSpec`` of every unit on bus index ``bus``."""
     return tuple(
-        UnitSpec(resolved.units[u].unit_id, resolved.units[u].n_sensors,
-                 resolved.units[u].first_index)
+        UnitSpec(
+            resolved.units[u].unit_id, resolved.units[u].n_sensors, resolved.units[u].first_index
+        )
         for u in resolved.buses[bus].units
     )
 
@@ -845,11 +936,18 @@ def emulated_units(resolved: ResolvedLayout, link_index: Mapping[str, int]) -> l
         s = slice(u.first_index, u.first_index + u.n_sensors)
         out.append(
             EmulatedUnit(
-                unit_id=u.unit_id, bus=u.bus, link_index=link_index[u.link], mount=u.mount,
-                sensor_mounts=resolved.sensor_mount[s], sensor_axis=resolved.sensor_axis[s],
-                min_range=resolved.min_range[s], max_range=resolved.max_range[s],
-                resolution=resolved.resolution[s], noise_sigma=resolved.noise_sigma[s],
-                first_index=u.first_index, prox_rate_hz=u.prox_rate_hz,
+                unit_id=u.unit_id,
+                bus=u.bus,
+                link_index=link_index[u.link],
+                mount=u.mount,
+                sensor_mounts=resolved.sensor_mount[s],
+                sensor_axis=resolved.sensor_axis[s],
+                min_range=resolved.min_range[s],
+                max_range=resolved.max_range[s],
+                resolution=resolved.resolution[s],
+                noise_sigma=resolved.noise_sigma[s],
+                first_index=u.first_index,
+                prox_rate_hz=u.prox_rate_hz,
             )
         )
     return out
@@ -871,10 +969,16 @@ def make_emulator(resolved: ResolvedLayout, world: SimWorld, skin: SkinConfig) -
     units = emulated_units(resolved, world.link_index)
     buses = open_emulator_buses([b.channel for b in resolved.buses])
     return SkinEmulator(
-        world, units, buses,
-        imu_rate_hz=skin.rates.imu_rate_hz, imu_streaming=skin.rates.imu_streaming,
-        status_rate_hz=skin.rates.status_rate_hz, seed=skin.seed,
-        drop_rate=skin.emulator.drop_rate, corrupt_rate=skin.emulator.corrupt_rate,
-        owns_buses=True, fov=math.radians(skin.emulator.fov_deg),
+        world,
+        units,
+        buses,
+        imu_rate_hz=skin.rates.imu_rate_hz,
+        imu_streaming=skin.rates.imu_streaming,
+        status_rate_hz=skin.rates.status_rate_hz,
+        seed=skin.seed,
+        drop_rate=skin.emulator.drop_rate,
+        corrupt_rate=skin.emulator.corrupt_rate,
+        owns_buses=True,
+        fov=math.radians(skin.emulator.fov_deg),
         fov_rays=skin.emulator.fov_rays,
     )

@@ -221,9 +221,9 @@ def state_payload(snap: _StateSnap) -> bytes:
             wrong length.
 
     """
-    t, seq, mode, q, dq, ee_position, ee_orientation, goal_id, min_distance, stale, fault = (
-        snap[:11]
-    )
+    t, seq, mode, q, dq, ee_position, ee_orientation, goal_id, min_distance, stale, fault = snap[
+        :11
+    ]
     stop_cause = snap[11] if len(snap) > 11 else None
     if min_distance is not None:
         min_distance = float(min_distance)

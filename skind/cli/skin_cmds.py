@@ -181,9 +181,9 @@ def cmd_record(args: argparse.Namespace) -> int:
         source_buses(resolved),
         cfg.robot.joints,
         frame_clock="loop" if backend in ("pybullet", "replay") else "host",
-        clock="sim" if backend == "replay" or (
-            backend == "pybullet" and cfg.hal.pybullet.pacing == "lockstep"
-        ) else ("host" if backend == "pybullet" else "hal"),
+        clock="sim"
+        if backend == "replay" or (backend == "pybullet" and cfg.hal.pybullet.pacing == "lockstep")
+        else ("host" if backend == "pybullet" else "hal"),
         manifest={"config": cfg.model_dump(mode="json"), "backend": backend},
     )
     try:

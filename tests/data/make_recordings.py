@@ -87,12 +87,21 @@ def record(
     cloud = ObstacleCloud(256)
     perception = SkinPerception.from_layout(layout, kin, cloud)
     perception.open()
-    recorder = Recorder(out, source_buses(layout), JOINTS, frame_clock="loop", clock="sim",
-                        manifest={"scenario": scenario, "skin": cfg.model_dump(mode="json")})
+    recorder = Recorder(
+        out,
+        source_buses(layout),
+        JOINTS,
+        frame_clock="loop",
+        clock="sim",
+        manifest={"scenario": scenario, "skin": cfg.model_dump(mode="json")},
+    )
     emu = SkinEmulator(
-        world, emulated_units(layout, world.link_index),
+        world,
+        emulated_units(layout, world.link_index),
         open_emulator_buses([b.channel for b in layout.buses]),
-        imu_streaming=imu, seed=seed, owns_buses=True,
+        imu_streaming=imu,
+        seed=seed,
+        owns_buses=True,
     )
     n = round(duration / DT)
     n_points = np.zeros(n, dtype=np.int64)
@@ -117,19 +126,25 @@ def record(
             emu.tick(t_next)
         recorder.manifest["expected"] = {
             "counters": perception.source.counters().as_dict(),
-            "emulator": {"sent": emu.stats.sent, "dropped": emu.stats.dropped,
-                         "corrupted": emu.stats.corrupted},
+            "emulator": {
+                "sent": emu.stats.sent,
+                "dropped": emu.stats.dropped,
+                "corrupted": emu.stats.corrupted,
+            },
         }
     finally:
         emu.close()
         recorder.close()
         perception.close()
         world.close()
-    np.savez_compressed(out / "expected.npz", n_points=n_points, n_unknown=n_unknown,
-                        point_sum=point_sum)
+    np.savez_compressed(
+        out / "expected.npz", n_points=n_points, n_unknown=n_unknown, point_sum=point_sum
+    )
     size = sum(p.stat().st_size for p in out.iterdir())
-    print(f"{out.name}: {n} cycles, {size / 1024:.0f} KiB, "
-          f"counters {json.dumps(recorder.manifest['expected']['counters'])}")
+    print(
+        f"{out.name}: {n} cycles, {size / 1024:.0f} KiB, "
+        f"counters {json.dumps(recorder.manifest['expected']['counters'])}"
+    )
 
 
 def main(argv: list[str]) -> int:
@@ -142,12 +157,21 @@ def main(argv: list[str]) -> int:
             emu.silent_units.add(emu.unit_index(silent.bus, silent.unit_id))
 
     record(
-        root / "skin_sphere_silent", 1.0, swing,
-        {"sphere": {"center": SPHERE_C, "radius": SPHERE_R},
-         "motion": "q_home + 0.25 sin(2 pi 0.6 t) on joint 1, 0.2 sin(2 pi 0.4 t) on joint 4",
-         "silent_unit": {"bus": "skin0", "unit_id": silent.unit_id, "t": 0.6,
-                         "sensors": [silent.first_index, silent.n_sensors]}},
-        silence, seed=5,
+        root / "skin_sphere_silent",
+        1.0,
+        swing,
+        {
+            "sphere": {"center": SPHERE_C, "radius": SPHERE_R},
+            "motion": "q_home + 0.25 sin(2 pi 0.6 t) on joint 1, 0.2 sin(2 pi 0.4 t) on joint 4",
+            "silent_unit": {
+                "bus": "skin0",
+                "unit_id": silent.unit_id,
+                "t": 0.6,
+                "sensors": [silent.first_index, silent.n_sensors],
+            },
+        },
+        silence,
+        seed=5,
     )
 
     def faults(emu: SkinEmulator, t: float) -> None:
@@ -156,10 +180,19 @@ def main(argv: list[str]) -> int:
         emu.corrupt_rate = 0.02 if on else 0.0
 
     record(
-        root / "skin_faults_imu", 0.5, still,
-        {"sphere": None, "motion": "at rest in q_home", "imu_streaming": True,
-         "faults": {"drop_rate": 0.05, "corrupt_rate": 0.02, "from": 0.15, "until": 0.35}},
-        faults, seed=9, imu=True, sphere=False,
+        root / "skin_faults_imu",
+        0.5,
+        still,
+        {
+            "sphere": None,
+            "motion": "at rest in q_home",
+            "imu_streaming": True,
+            "faults": {"drop_rate": 0.05, "corrupt_rate": 0.02, "from": 0.15, "until": 0.35},
+        },
+        faults,
+        seed=9,
+        imu=True,
+        sphere=False,
     )
     return 0
 

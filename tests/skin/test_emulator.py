@@ -37,7 +37,11 @@ class Rig:
     """World + emulator -> virtual buses -> skin source -> localizer, stepped in sim time."""
 
     def __init__(
-        self, world: SimWorld, kin: Kinematics, cfg: SkinConfig, stale_after: float | None = None,
+        self,
+        world: SimWorld,
+        kin: Kinematics,
+        cfg: SkinConfig,
+        stale_after: float | None = None,
         **emu_kwargs: object,
     ) -> None:
         self.world = world
@@ -47,7 +51,10 @@ class Rig:
         self.source.open()
         buses = open_emulator_buses([b.channel for b in self.layout.buses])
         self.emu = SkinEmulator(
-            world, emulated_units(self.layout, world.link_index), buses, owns_buses=True,
+            world,
+            emulated_units(self.layout, world.link_index),
+            buses,
+            owns_buses=True,
             **emu_kwargs,  # type: ignore[arg-type]
         )
         self.loc = Localizer(self.layout, kin)
@@ -96,8 +103,12 @@ def test_pybullet_link_frames_match_pinocchio(rig: Rig) -> None:
         rig.loc.update_poses(rig.kin)
         np.testing.assert_allclose(origins, rig.loc.origins, atol=1e-6)
         np.testing.assert_allclose(beams, rig.loc.beams, atol=1e-6)
-        st = pb.getLinkState(w.robot, w.link_index["panda_link5"], computeForwardKinematics=1,
-                             physicsClientId=w.client)
+        st = pb.getLinkState(
+            w.robot,
+            w.link_index["panda_link5"],
+            computeForwardKinematics=1,
+            physicsClientId=w.client,
+        )
         assert np.linalg.norm(np.subtract(st[0], st[4])) > 0.05  # inertial != link frame
 
 
@@ -108,8 +119,17 @@ def test_sphere_points_lie_on_its_surface_in_the_base_frame_while_moving(rig: Ri
     sensors: set[int] = set()
     for _ in range(1200):
         now = rig.t
-        q = Q_HOME + np.array([0.25 * np.sin(2 * np.pi * 0.6 * now), 0.0, 0.0,
-                               0.2 * np.sin(2 * np.pi * 0.4 * now), 0.0, 0.0, 0.0])
+        q = Q_HOME + np.array(
+            [
+                0.25 * np.sin(2 * np.pi * 0.6 * now),
+                0.0,
+                0.0,
+                0.2 * np.sin(2 * np.pi * 0.4 * now),
+                0.0,
+                0.0,
+                0.0,
+            ]
+        )
         rig.step(q)
         c = rig.cloud
         assert np.all(np.isfinite(c.valid_points))
@@ -279,13 +299,14 @@ def test_imu_of_a_spinning_arm_has_centripetal_and_rate(
         rig.close()
 
 
-
 def test_make_emulator_from_the_configuration(world: SimWorld, skin_cfg: SkinConfig) -> None:
-    cfg = skin_cfg.model_copy(update={
-        "seed": 4,
-        "rates": skin_cfg.rates.model_copy(update={"imu_streaming": True}),
-        "emulator": skin_cfg.emulator.model_copy(update={"drop_rate": 0.1}),
-    })
+    cfg = skin_cfg.model_copy(
+        update={
+            "seed": 4,
+            "rates": skin_cfg.rates.model_copy(update={"imu_streaming": True}),
+            "emulator": skin_cfg.emulator.model_copy(update={"drop_rate": 0.1}),
+        }
+    )
     layout = resolve_layout(cfg)
     src = make_skin_source(layout)
     src.open()
@@ -316,10 +337,13 @@ def test_readings_follow_the_links_of_a_dynamic_world(skin_cfg: SkinConfig) -> N
     try:
         world.add_sphere(SPHERE_R, SPHERE_C.tolist())
         world.add_box((0.2, 0.2, 0.02), (0.4, 0.0, 0.3))
-        units = [dataclasses.replace(u, noise_sigma=np.zeros(u.n_sensors))
-                 for u in emulated_units(layout, world.link_index)]
-        emu = SkinEmulator(world, units, open_emulator_buses([b.channel for b in layout.buses]),
-                           owns_buses=True)
+        units = [
+            dataclasses.replace(u, noise_sigma=np.zeros(u.n_sensors))
+            for u in emulated_units(layout, world.link_index)
+        ]
+        emu = SkinEmulator(
+            world, units, open_emulator_buses([b.channel for b in layout.buses]), owns_buses=True
+        )
         row_of = {}
         row = 0
         for u in emu.units:
@@ -343,14 +367,16 @@ def test_readings_follow_the_links_of_a_dynamic_world(skin_cfg: SkinConfig) -> N
                         j = 2 * (s - 3 * bank)
                         code = int.from_bytes(m.data[j : j + 2], "little")
                         o, e = origins[first + s], beams[first + s] * u.max_range[s]
-                        h = pb.rayTestBatch([o.tolist()], [(o + e).tolist()],
-                                            physicsClientId=world.client)[0]
+                        h = pb.rayTestBatch(
+                            [o.tolist()], [(o + e).tolist()], physicsClientId=world.client
+                        )[0]
                         if h[0] < 0 or code == 0xFFFF:
                             assert code == 0xFFFF and h[0] < 0
                             free += 1
                             continue
-                        d = min(max(round(h[2] * u.max_range[s], 3), u.min_range[s]),
-                                u.max_range[s])
+                        d = min(
+                            max(round(h[2] * u.max_range[s], 3), u.min_range[s]), u.max_range[s]
+                        )
                         diffs.append(abs(code - round(d * 1000)))
         err = np.array(diffs)
         assert len(err) > 300 and free > 300

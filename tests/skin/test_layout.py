@@ -107,7 +107,12 @@ def test_cli_layout_json(tmp_path: Path) -> None:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     out = subprocess.run(
         [sys.executable, "-m", "skind", "layout", "--json"],
-        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=60, check=True,
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=60,
+        check=True,
     )
     doc = json.loads(out.stdout)
     assert doc == layout_json(resolve_layout(SkinConfig()))
@@ -120,7 +125,11 @@ def test_cli_layout_json(tmp_path: Path) -> None:
     )
     res = subprocess.run(
         [sys.executable, "-m", "skind", "layout", "--config", str(cfg), "--json"],
-        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=60,
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=60,
     )
     assert res.returncode == 2
     # 16 banks x 50 + 10 = 810 frames/s x 130 bit at 125 kbit/s = 84.2 %
@@ -130,8 +139,9 @@ def test_cli_layout_json(tmp_path: Path) -> None:
 def test_cylindrical_mount_points_radially_outward() -> None:
     for theta in np.linspace(-3.0, 3.0, 7):
         T = cylindrical_matrix(0.07, float(theta), -0.1, x0=0.01, y0=-0.02)
-        np.testing.assert_allclose(T[:3, 3], [0.01 + 0.07 * math.cos(theta),
-                                              -0.02 + 0.07 * math.sin(theta), -0.1])
+        np.testing.assert_allclose(
+            T[:3, 3], [0.01 + 0.07 * math.cos(theta), -0.02 + 0.07 * math.sin(theta), -0.1]
+        )
         np.testing.assert_allclose(T[:3, 2], [math.cos(theta), math.sin(theta), 0.0], atol=1e-12)
         np.testing.assert_allclose(T[:3, 0], [0.0, 0.0, 1.0], atol=1e-12)
         assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0)
@@ -142,22 +152,34 @@ def test_cylindrical_mount_points_radially_outward() -> None:
 
 
 def test_explicit_units_and_errors(tmp_path: Path) -> None:
-    cfg = parse_skin_config({
-        "rings": [],
-        "buses": [{"name": "a", "channel": "x"}],
-        "units": [
-            {"id": 3, "bus": "a", "link": "panda_link5",
-             "mount": {"r": 0.07, "theta": 0.5, "z": -0.2},
-             "sensors": [{"xyz": [0.0, 0.01, 0.0]}, {"xyz": [0.0, -0.01, 0.0]}]},
-            {"id": 4, "bus": "a", "link": "panda_link7",
-             "mount": {"xyz": [0.0, 0.06, 0.08], "rpy": [-math.pi / 2, 0.0, 0.0]}},
-        ],
-    })
+    cfg = parse_skin_config(
+        {
+            "rings": [],
+            "buses": [{"name": "a", "channel": "x"}],
+            "units": [
+                {
+                    "id": 3,
+                    "bus": "a",
+                    "link": "panda_link5",
+                    "mount": {"r": 0.07, "theta": 0.5, "z": -0.2},
+                    "sensors": [{"xyz": [0.0, 0.01, 0.0]}, {"xyz": [0.0, -0.01, 0.0]}],
+                },
+                {
+                    "id": 4,
+                    "bus": "a",
+                    "link": "panda_link7",
+                    "mount": {"xyz": [0.0, 0.06, 0.08], "rpy": [-math.pi / 2, 0.0, 0.0]},
+                },
+            ],
+        }
+    )
     r = resolve_layout(cfg, links={"panda_link5", "panda_link7"})
     assert r.n_sensors == 3
     u = r.units[0]
-    np.testing.assert_allclose(r.sensor_mount[1], u.mount @ np.array(
-        [[1, 0, 0, 0], [0, 1, 0, -0.01], [0, 0, 1, 0], [0, 0, 0, 1.0]]))
+    np.testing.assert_allclose(
+        r.sensor_mount[1],
+        u.mount @ np.array([[1, 0, 0, 0], [0, 1, 0, -0.01], [0, 0, 1, 0], [0, 0, 0, 1.0]]),
+    )
     # a pose mount with roll -90 deg looks along the link's +y
     np.testing.assert_allclose(r.sensor_mount[2][:3, 2], [0.0, 1.0, 0.0], atol=1e-12)
     with pytest.raises(ConfigError, match=r"skin\.units\[0\]\.link.*'panda_link5'"):
@@ -166,8 +188,10 @@ def test_explicit_units_and_errors(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"units\[1\]\.id: unit id 3 is used twice on bus 'a'"):
         resolve_layout(dup)
     with pytest.raises(ConfigError) as info:
-        parse_skin_config({"rings": [{"link": "panda_link1", "bus": "nope", "count": 3,
-                                      "r": 0.07, "z": 0.0}]}, "f.toml")
+        parse_skin_config(
+            {"rings": [{"link": "panda_link1", "bus": "nope", "count": 3, "r": 0.07, "z": 0.0}]},
+            "f.toml",
+        )
     assert info.value.path == "f.toml" and "nope" in info.value.problem
     bad = tmp_path / "bad.toml"
     bad.write_text("[skin]\nstale_after = -1\n")

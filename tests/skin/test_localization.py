@@ -28,16 +28,22 @@ RNG = np.random.default_rng(7)
 
 
 def one_sensor_layout(link: str = "panda_link5", floor_z: float | None = None) -> ResolvedLayout:
-    cfg = parse_skin_config({
-        "rings": [],
-        "buses": [{"name": "a", "channel": "x"}],
-        "floor_z": floor_z,
-        "units": [{
-            "id": 1, "bus": "a", "link": link,
-            "mount": {"xyz": [0.03, -0.02, 0.05], "rpy": [0.3, -0.7, 1.1]},
-            "sensors": [{}, {"xyz": [0.0, 0.01, 0.0], "rpy": [0.2, 0.0, 0.0]}],
-        }],
-    })
+    cfg = parse_skin_config(
+        {
+            "rings": [],
+            "buses": [{"name": "a", "channel": "x"}],
+            "floor_z": floor_z,
+            "units": [
+                {
+                    "id": 1,
+                    "bus": "a",
+                    "link": link,
+                    "mount": {"xyz": [0.03, -0.02, 0.05], "rpy": [0.3, -0.7, 1.1]},
+                    "sensors": [{}, {"xyz": [0.0, 0.01, 0.0], "rpy": [0.2, 0.0, 0.0]}],
+                }
+            ],
+        }
+    )
     return resolve_layout(cfg)
 
 
@@ -46,11 +52,15 @@ def _ring_setup() -> tuple[Kinematics, ResolvedLayout]:
     """A kinematics at q_home and an 8-sensor ring (for hypothesis, which shuns fixtures)."""
     kin = Kinematics(URDF, JOINTS)
     kin.update(Q_HOME)
-    lay = resolve_layout(parse_skin_config({
-        "rings": [{"link": "panda_link3", "bus": "a", "count": 8, "r": 0.07, "z": -0.1}],
-        "units": [],
-        "buses": [{"name": "a", "channel": "x"}],
-    }))
+    lay = resolve_layout(
+        parse_skin_config(
+            {
+                "rings": [{"link": "panda_link3", "bus": "a", "count": 8, "r": 0.07, "z": -0.1}],
+                "units": [],
+                "buses": [{"name": "a", "channel": "x"}],
+            }
+        )
+    )
     return kin, lay
 
 
@@ -115,12 +125,16 @@ def test_batched_poses_match_a_per_sensor_reference(kin: Kinematics) -> None:
 
 
 def test_states_point_free_unknown(kin: Kinematics) -> None:
-    lay = resolve_layout(parse_skin_config({
-        "rings": [{"link": "panda_link3", "bus": "a", "count": 8, "r": 0.07, "z": -0.1}],
-        "units": [],
-        "buses": [{"name": "a", "channel": "x"}],
-        "floor_z": None,
-    }))
+    lay = resolve_layout(
+        parse_skin_config(
+            {
+                "rings": [{"link": "panda_link3", "bus": "a", "count": 8, "r": 0.07, "z": -0.1}],
+                "units": [],
+                "buses": [{"name": "a", "channel": "x"}],
+                "floor_z": None,
+            }
+        )
+    )
     loc = Localizer(lay, kin)
     kin.update(Q_HOME)
     cloud = ObstacleCloud(16)
@@ -147,7 +161,8 @@ def test_states_point_free_unknown(kin: Kinematics) -> None:
     codes=st.lists(st.integers(0, 0xFFFF), min_size=8, max_size=8),
     ages=st.lists(
         st.one_of(st.floats(-0.01, 0.2), st.just(math.inf), st.just(math.nan)),
-        min_size=8, max_size=8,
+        min_size=8,
+        max_size=8,
     ),
 )
 def test_unknown_never_becomes_free(codes: list[int], ages: list[float]) -> None:
@@ -272,17 +287,24 @@ def _reference_state(code: int, age: float, lay: ResolvedLayout, i: int) -> int:
 
 
 @settings(max_examples=60, deadline=None)
-@given(steps=st.lists(
-    st.tuples(
-        st.lists(st.booleans(), min_size=8, max_size=8),  # which sensors report this cycle
-        st.lists(st.one_of(st.integers(0, 2100), st.just(DIST_FREE), st.just(DIST_FAULT)),
-                 min_size=8, max_size=8),  # their codes
-        st.lists(st.floats(-0.4, 0.4), min_size=7, max_size=7),  # the joints' offsets
-        st.one_of(st.floats(0.0, 0.05), st.just(0.0), st.floats(-0.05, 0.0),
-                  st.just(math.nan)),  # the clock's step (s): on, still, back, NaN
-    ),
-    min_size=1, max_size=16,
-))
+@given(
+    steps=st.lists(
+        st.tuples(
+            st.lists(st.booleans(), min_size=8, max_size=8),  # which sensors report this cycle
+            st.lists(
+                st.one_of(st.integers(0, 2100), st.just(DIST_FREE), st.just(DIST_FAULT)),
+                min_size=8,
+                max_size=8,
+            ),  # their codes
+            st.lists(st.floats(-0.4, 0.4), min_size=7, max_size=7),  # the joints' offsets
+            st.one_of(
+                st.floats(0.0, 0.05), st.just(0.0), st.floats(-0.05, 0.0), st.just(math.nan)
+            ),  # the clock's step (s): on, still, back, NaN
+        ),
+        min_size=1,
+        max_size=16,
+    )
+)
 def test_incremental_localization_matches_a_measurement_time_reference(
     steps: list[tuple[list[bool], list[int], list[float], float]],
 ) -> None:
@@ -384,17 +406,33 @@ def test_the_self_filter_runs_at_measurement_time_only(kin: Kinematics) -> None:
 
 def test_per_sensor_range_limits(kin: Kinematics) -> None:
     """Units with different sensor limits classify each reading by its own sensor's range."""
-    lay = resolve_layout(parse_skin_config({
-        "rings": [],
-        "buses": [{"name": "a", "channel": "x"}],
-        "floor_z": None,
-        "units": [
-            {"id": 1, "bus": "a", "link": "panda_link5", "mount": {"xyz": [0.0, 0.0, 0.0]},
-             "sensors": [{}, {}], "sensor": {"min_range": 0.05, "max_range": 0.5}},
-            {"id": 2, "bus": "a", "link": "panda_link5", "mount": {"xyz": [0.0, 0.0, 0.0]},
-             "sensors": [{}, {}], "sensor": {"min_range": 0.01, "max_range": 1.0}},
-        ],
-    }))
+    lay = resolve_layout(
+        parse_skin_config(
+            {
+                "rings": [],
+                "buses": [{"name": "a", "channel": "x"}],
+                "floor_z": None,
+                "units": [
+                    {
+                        "id": 1,
+                        "bus": "a",
+                        "link": "panda_link5",
+                        "mount": {"xyz": [0.0, 0.0, 0.0]},
+                        "sensors": [{}, {}],
+                        "sensor": {"min_range": 0.05, "max_range": 0.5},
+                    },
+                    {
+                        "id": 2,
+                        "bus": "a",
+                        "link": "panda_link5",
+                        "mount": {"xyz": [0.0, 0.0, 0.0]},
+                        "sensors": [{}, {}],
+                        "sensor": {"min_range": 0.01, "max_range": 1.0},
+                    },
+                ],
+            }
+        )
+    )
     assert list(lay.max_range) == [0.5, 0.5, 1.0, 1.0]
     kin.update(Q_HOME)
     loc = Localizer(lay, kin)
@@ -416,10 +454,19 @@ def test_scalar_and_array_placement_agree(
     points, states, filters and cloud, cycle after cycle, with both kinds of range limits."""
     import skind.localization as localization
 
-    cfg = SkinConfig() if uniform else SkinConfig().model_copy(update={
-        "units": (SkinConfig().units[0].model_copy(
-            update={"sensor": SensorParams(min_range=0.1, max_range=0.9)}),),
-    })
+    cfg = (
+        SkinConfig()
+        if uniform
+        else SkinConfig().model_copy(
+            update={
+                "units": (
+                    SkinConfig()
+                    .units[0]
+                    .model_copy(update={"sensor": SensorParams(min_range=0.1, max_range=0.9)}),
+                ),
+            }
+        )
+    )
     lay = resolve_layout(cfg)
     assert (len(set(lay.max_range.tolist())) == 1) is uniform
     kin.update(Q_HOME)
@@ -447,7 +494,8 @@ def test_scalar_and_array_placement_agree(
                 array.update(kin, raw, t_rx, now, c2)
             for name in ("origins", "beams", "points", "distances"):
                 np.testing.assert_allclose(
-                    getattr(scalar, name), getattr(array, name), atol=1e-12, equal_nan=True)
+                    getattr(scalar, name), getattr(array, name), atol=1e-12, equal_nan=True
+                )
             for name in ("state", "unknown_mask", "kept"):
                 np.testing.assert_array_equal(getattr(scalar, name), getattr(array, name))
             assert c1.n == c2.n and c1.t == c2.t and scalar.n_placed == array.n_placed

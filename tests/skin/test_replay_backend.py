@@ -38,8 +38,15 @@ from .conftest import JOINTS, URDF, unique_channels
 DATA = Path(__file__).resolve().parents[1] / "data"
 ROOT = Path(__file__).resolve().parents[2]
 SPEC = RobotSpec(
-    name="panda", urdf=resolve_urdf(URDF), joints=JOINTS, q_min=PANDA_Q_MIN, q_max=PANDA_Q_MAX,
-    dq_max=PANDA_DQ_MAX, ddq_max=PANDA_DDQ_MAX, dddq_max=PANDA_DDDQ_MAX, q_home=PANDA_Q_READY,
+    name="panda",
+    urdf=resolve_urdf(URDF),
+    joints=JOINTS,
+    q_min=PANDA_Q_MIN,
+    q_max=PANDA_Q_MAX,
+    dq_max=PANDA_DQ_MAX,
+    ddq_max=PANDA_DDQ_MAX,
+    dddq_max=PANDA_DDDQ_MAX,
+    q_home=PANDA_Q_READY,
 )
 
 
@@ -58,8 +65,9 @@ class Run:
     ref_errors: list[float]
 
 
-def replay(session: Path, tag: str, kin: Kinematics, sphere: tuple[np.ndarray, float] | None
-           ) -> Run:
+def replay(
+    session: Path, tag: str, kin: Kinematics, sphere: tuple[np.ndarray, float] | None
+) -> Run:
     """The daemon's cycle on a recording: read -> kin -> perception -> write -> advance."""
     doc = load_session(session)
     cfg = unique_channels(SkinConfig.model_validate(doc["skin"]), tag)
@@ -115,8 +123,17 @@ def replay(session: Path, tag: str, kin: Kinematics, sphere: tuple[np.ndarray, f
     finally:
         arm.shutdown()
         perception.close()
-    return Run(np.array(ts), np.array(n_points), np.array(n_unknown), np.array(sums), errors,
-               counters, unknown_sets, arm, ref_errors)
+    return Run(
+        np.array(ts),
+        np.array(n_points),
+        np.array(n_unknown),
+        np.array(sums),
+        errors,
+        counters,
+        unknown_sets,
+        arm,
+        ref_errors,
+    )
 
 
 def test_replay_reproduces_the_live_sphere_run(tag: str, kin: Kinematics) -> None:
@@ -175,9 +192,23 @@ def test_replay_reproduces_faults_and_imu(tag: str, kin: Kinematics, tmp_path: P
     cfg.write_text(f"[skin]\n{_toml_table(doc['skin'])}\n", encoding="utf-8")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     res = subprocess.run(
-        [sys.executable, "-m", "skind", "replay", str(session / "can_skin0.log"), "--bus", "skin0",
-         "--config", str(cfg)],
-        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120, check=True,
+        [
+            sys.executable,
+            "-m",
+            "skind",
+            "replay",
+            str(session / "can_skin0.log"),
+            "--bus",
+            "skin0",
+            "--config",
+            str(cfg),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=120,
+        check=True,
     )
     out = json.loads(res.stdout)
     assert out["counters"]["crc"] > 0 and out["units_seen"] == len(on_bus0)
@@ -197,8 +228,9 @@ def _toml_value(v: object) -> str:
     if isinstance(v, list | tuple):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, dict):
-        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()
-                               if x is not None) + "}"
+        return (
+            "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items() if x is not None) + "}"
+        )
     raise TypeError(f"no TOML for {v!r}")
 
 
@@ -248,9 +280,13 @@ def test_record_then_replay_round_trip(
     live.open()
     out = tmp_path / "session"
     rec = Recorder(out, source_buses(layout), JOINTS, manifest={"note": "round trip"})
-    emu = SkinEmulator(world, emulated_units(layout, world.link_index),
-                       open_emulator_buses([b.channel for b in layout.buses]), owns_buses=True,
-                       seed=2)
+    emu = SkinEmulator(
+        world,
+        emulated_units(layout, world.link_index),
+        open_emulator_buses([b.channel for b in layout.buses]),
+        owns_buses=True,
+        seed=2,
+    )
     world.add_sphere(0.12, (0.0, 0.40, 0.60))
     q0 = np.array(PANDA_Q_READY)
     live_counts: list[tuple[int, int]] = []
@@ -313,8 +349,12 @@ def test_record_command_builds_the_recorder_for_the_daemon(
 
     seen: dict[str, object] = {}
 
-    def fake_run_daemon(cfg: object, duration: float | None = None, recorder: object = None,
-                        status_lines: bool = True) -> int:
+    def fake_run_daemon(
+        cfg: object,
+        duration: float | None = None,
+        recorder: object = None,
+        status_lines: bool = True,
+    ) -> int:
         assert isinstance(recorder, Recorder)
         seen["buses"] = [b.channel for b in recorder.buses]
         seen["duration"] = duration
@@ -324,8 +364,10 @@ def test_record_command_builds_the_recorder_for_the_daemon(
 
     monkeypatch.setattr(skind.daemon, "run_daemon", fake_run_daemon)
     cfg = tmp_path / "c.toml"
-    cfg.write_text(f'[skin]\nbuses = [{{name = "skin0", channel = "a-{tag}"}}, '
-                   f'{{name = "skin1", channel = "b-{tag}"}}]\n')
+    cfg.write_text(
+        f'[skin]\nbuses = [{{name = "skin0", channel = "a-{tag}"}}, '
+        f'{{name = "skin1", channel = "b-{tag}"}}]\n'
+    )
     out = tmp_path / "rec"
     assert main(["record", str(out), "--config", str(cfg), "--duration", "0.5"]) == 0
     assert seen["duration"] == 0.5

@@ -64,29 +64,30 @@ def build_log(path: Path) -> dict[str, int]:
     msgs: list[can.Message] = []
 
     def add(aid: int, data: bytes, **kw: object) -> None:
-        msgs.append(can.Message(arbitration_id=aid, data=data, is_extended_id=False,
-                                dlc=len(data), **kw))  # type: ignore[arg-type]
+        msgs.append(
+            can.Message(arbitration_id=aid, data=data, is_extended_id=False, dlc=len(data), **kw)
+        )  # type: ignore[arg-type]
 
     assert crc8_j1850(b"123456789") == 0x4B
-    add(*prox(1, 0, 0, (100, 200, 300)))            # accepted
-    add(*prox(1, 0, 1, (101, 201, 0xFFFF)))         # accepted
-    add(*prox(1, 0, 1, (101, 201, 0xFFFF)))         # repeat
-    add(*prox(1, 0, 4, (102, 202, 302)))            # accepted, 2 lost
-    add(*prox(1, 1, 7, (0xFFFE, 50, 60)))           # accepted (first of its stream)
-    add(*prox(2, 0, 0, (10, 20, 30)))               # accepted
-    add(*prox(2, 1, 0, (40, 0xFFFE, 0xFFFE)))       # accepted (slots past sensor 3: padding)
-    add(*prox(2, 2, 0, (1, 2, 3)))                  # bank: 3*2 >= 4 sensors
-    add(*prox(9, 0, 0, (1, 2, 3)))                  # unit 9 is not configured
+    add(*prox(1, 0, 0, (100, 200, 300)))  # accepted
+    add(*prox(1, 0, 1, (101, 201, 0xFFFF)))  # accepted
+    add(*prox(1, 0, 1, (101, 201, 0xFFFF)))  # repeat
+    add(*prox(1, 0, 4, (102, 202, 302)))  # accepted, 2 lost
+    add(*prox(1, 1, 7, (0xFFFE, 50, 60)))  # accepted (first of its stream)
+    add(*prox(2, 0, 0, (10, 20, 30)))  # accepted
+    add(*prox(2, 1, 0, (40, 0xFFFE, 0xFFFE)))  # accepted (slots past sensor 3: padding)
+    add(*prox(2, 2, 0, (1, 2, 3)))  # bank: 3*2 >= 4 sensors
+    add(*prox(9, 0, 0, (1, 2, 3)))  # unit 9 is not configured
     aid, data = prox(1, 0, 5, (1, 2, 3))
-    add(aid, data[:7] + bytes([data[7] ^ 0x01]))    # crc
+    add(aid, data[:7] + bytes([data[7] ^ 0x01]))  # crc
     aid, data = prox(1, 0, 5, (1, 2, 3))
-    add(aid, data[:7])                              # dlc 7
-    add(*frame(0x2, 1, bytes(6), 0, 0))             # reserved type 0x2 (valid CRC)
-    add(0x081, b"", is_remote_frame=True)           # remote
+    add(aid, data[:7])  # dlc 7
+    add(*frame(0x2, 1, bytes(6), 0, 0))  # reserved type 0x2 (valid CRC)
+    add(0x081, b"", is_remote_frame=True)  # remote
     msgs.append(can.Message(is_error_frame=True, arbitration_id=0, dlc=0, data=b""))
-    add(*frame(0x4, 1, struct.pack("<hhh", 0, 0, 9810), 0, 0))   # ACCEL accepted
-    add(*frame(0x5, 1, struct.pack("<hhh", 1, -2, 3), 0, 3))     # GYRO accepted
-    add(*frame(0x5, 1, struct.pack("<hhh", 1, -2, 3), 0, 5))     # GYRO accepted, 1 lost
+    add(*frame(0x4, 1, struct.pack("<hhh", 0, 0, 9810), 0, 0))  # ACCEL accepted
+    add(*frame(0x5, 1, struct.pack("<hhh", 1, -2, 3), 0, 3))  # GYRO accepted
+    add(*frame(0x5, 1, struct.pack("<hhh", 1, -2, 3), 0, 5))  # GYRO accepted, 1 lost
     add(*frame(0x6, 2, struct.pack("<BBHH", 0, 4, 0x0100, 0), 0, 0))  # STATUS accepted
     add(*frame(0x6, 2, struct.pack("<BBHH", 0, 4, 0x0100, 0), 3, 1))  # bank nibble != 0
     t0 = 1_700_000_000.0
@@ -97,15 +98,28 @@ def build_log(path: Path) -> dict[str, int]:
         for m in msgs:
             writer.on_message_received(m)
     return {
-        "frames": len(msgs), "accepted": 10, "lost": 3, "dlc": 1, "crc": 1, "type": 1,
-        "unit": 1, "bank": 2, "repeat": 1, "error_frame": 1, "remote": 1,
+        "frames": len(msgs),
+        "accepted": 10,
+        "lost": 3,
+        "dlc": 1,
+        "crc": 1,
+        "type": 1,
+        "unit": 1,
+        "bank": 2,
+        "repeat": 1,
+        "error_frame": 1,
+        "remote": 1,
     }
 
 
 def run_skind(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     return subprocess.run(
-        [sys.executable, "-m", "skind", *args], capture_output=True, text=True, env=env, cwd=cwd,
+        [sys.executable, "-m", "skind", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
         timeout=120,
     )
 
@@ -124,8 +138,10 @@ def test_replay_gives_exactly_the_spec_counters(tmp_path: Path, suffix: str) -> 
     assert list(doc["counters"]) == list(expected)  # the spec's order
     assert json.loads(out.read_text()) == doc
     c = doc["counters"]
-    assert c["accepted"] + sum(v for k, v in c.items() if k not in ("frames", "accepted", "lost")) \
+    assert (
+        c["accepted"] + sum(v for k, v in c.items() if k not in ("frames", "accepted", "lost"))
         == c["frames"]
+    )
 
 
 def test_replay_with_a_bus_name_and_errors(tmp_path: Path) -> None:
