@@ -62,7 +62,8 @@ def make_arm(cfg: SkindConfig) -> ArmBackend:
             cutoff_frequency=fr.cutoff_frequency,
         )
     if name == "replay":
-        channels = [b.channel for b in cfg.skin.buses]
+        # each recorded bus is replayed on the channel the configuration's skin listens on
+        channels = {b.name: b.channel for b in cfg.skin.buses}
         return cls(spec, path=cfg.hal.replay.path, channels=channels)  # type: ignore[call-arg]
     return cls(spec)
 
