@@ -229,3 +229,13 @@ def test_status_dbc_encode_driver_decode(
         int(dec.status_fw[0]),
         int(dec.status_faults[0]),
     ) == (state, count, fw, faults)
+
+
+def test_config_ships_the_same_dbc() -> None:
+    """config/skin.dbc (for other CAN tools) is the driver's own file, byte for byte."""
+    from pathlib import Path
+
+    from drivers.skin_can import DBC_PATH
+
+    shipped = Path(__file__).resolve().parents[2] / "config" / "skin.dbc"
+    assert shipped.read_bytes() == Path(DBC_PATH).read_bytes()
