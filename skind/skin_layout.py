@@ -267,16 +267,16 @@ def _ring(
     )
 
 
-#: 150 sensors in 14 rings on links 1..7 (thesis §3.2.2: rings in cylindrical coordinates), plus
-#: 12 on the hand (DEFAULT_UNITS): 162 in all, as in the seed's simulation. Each ring's centre
-#: offset (x0, y0) and radius r were fitted so that every sensor sits 4-22 mm outside its link's
-#: pybullet collision hull along its beam, and the arcs leave out the directions in which a
-#: sensor (or a beam 3° off its axis) would see the arm's own body in the ready pose ``q_home``;
+#: 141 sensors in 13 rings on links 1..7 (thesis §3.2.2: rings in cylindrical coordinates), plus
+#: 17 on the hand and 4 on top of the wrist (DEFAULT_UNITS): 162 in all, as in the seed's
+#: simulation. Each ring's centre offset (x0, y0) and radius r were fitted so that every sensor
+#: sits 4-22 mm outside its link's pybullet collision hull along its beam, and the arcs leave out
+#: the directions in which a sensor would see the arm's own body in the ready pose ``q_home``;
 #: tests/skin/test_layout.py re-checks both by ray casting. 12-sensor rings are two units of 6,
-#: the others one unit each; the hand has three units of 4: 27 units, 56 PROX banks, 2,800 PROX
-#: frames/s. Links 1-3 are on bus ``skin0`` (11 units, 69 sensors), links 4-7 and the hand on
-#: ``skin1`` (16 units, 93 sensors): 16.4 % and 23.5 % load with 130-bit frames, under 70 % even
-#: with every unit streaming IMU frames for calibration.
+#: the others one unit each: 28 units, 57 PROX banks, 2,850 PROX frames/s. Bus ``skin0`` carries
+#: links 1-3 and the wrist top (11 units, 64 sensors, 15.7 % load), ``skin1`` links 4-7 and the
+#: hand (17 units, 98 sensors, 25.0 %), both under 70 % even with every unit streaming IMU
+#: frames for calibration (44 % and 69 %).
 DEFAULT_RINGS: tuple[RingSpec, ...] = (
     _ring(1, "skin0", 12, z=-0.130, r=0.076, arc_deg=(0, 360), y0=-0.010),
     _ring(2, "skin0", 12, z=0.170, r=0.066, arc_deg=(30, 345), y0=0.005, frame_rpy=_ALONG_MINUS_Y),
@@ -290,18 +290,6 @@ DEFAULT_RINGS: tuple[RingSpec, ...] = (
         x0=0.005,
         y0=0.015,
         frame_rpy=_ALONG_MINUS_Y,
-    ),
-    _ring(
-        2,
-        "skin0",
-        9,
-        z=0.070,
-        r=0.082,
-        arc_deg=(30, 345),
-        x0=0.005,
-        y0=0.035,
-        frame_rpy=_ALONG_MINUS_Y,
-        per_unit=9,
     ),
     _ring(3, "skin0", 12, z=-0.100, r=0.072, arc_deg=(25, 335), x0=0.010, y0=0.005),
     _ring(3, "skin0", 12, z=-0.060, r=0.060, arc_deg=(100, 320)),
@@ -381,6 +369,25 @@ DEFAULT_UNITS: tuple[UnitConfig, ...] = (
     ),
     _hand_unit(
         102, tuple(SensorMount(xyz=(x, y, 0.075)) for x in (-0.02, 0.02) for y in (-0.085, 0.085))
+    ),
+    # forward and towards the fingertips, from the front edge of the hand's base
+    _hand_unit(
+        103,
+        tuple(
+            SensorMount(xyz=(0.036, y, 0.066), rpy=(0.0, _H / 2, 0.0))
+            for y in (-0.08, -0.04, 0.0, 0.04, 0.08)
+        ),
+    ),
+    # on top of the wrist (link 6's +y is up in the ready pose), looking away from it
+    UnitConfig(
+        id=104,
+        bus="skin0",
+        link="panda_link6",
+        mount=PoseMount(xyz=(0.0, 0.0, 0.0)),
+        sensors=tuple(
+            SensorMount(xyz=(x, top + 0.006, 0.0), rpy=(-_H, 0.0, 0.0))
+            for x, top in ((0.02, 0.065), (0.05, 0.079), (0.08, 0.081), (0.11, 0.073))
+        ),
     ),
 )
 

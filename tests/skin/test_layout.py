@@ -33,12 +33,12 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_default_layout_has_162_sensors_on_small_units() -> None:
     r = resolve_layout(SkinConfig())
     assert r.n_sensors == 162
-    assert len(r.units) == 27  # 24 ring units and 3 on the hand
+    assert len(r.units) == 28  # 23 ring units, 4 on the hand, 1 on top of the wrist
     assert sum(u.n_sensors for u in r.units) == 162
     assert all(3 <= u.n_sensors <= 12 for u in r.units)  # realistic boards, far below 48
     links = {f"panda_link{i}" for i in range(1, 8)} | {"panda_hand"}
     assert {link for link in r.sensor_link} == links
-    assert sum(1 for link in r.sensor_link if link == "panda_hand") == 12
+    assert sum(1 for link in r.sensor_link if link == "panda_hand") == 17
     for b in r.buses:  # ids unique per bus
         ids = [r.units[u].unit_id for u in b.units]
         assert len(ids) == len(set(ids))
@@ -47,7 +47,7 @@ def test_default_layout_has_162_sensors_on_small_units() -> None:
         rows = slice(u.first_index, u.first_index + u.n_sensors)
         assert list(r.sensor_unit[rows]) == [u.index] * u.n_sensors
         assert list(r.sensor_slot[rows]) == list(range(u.n_sensors))
-    assert len(DEFAULT_RINGS) == 14
+    assert len(DEFAULT_RINGS) == 13
 
 
 def test_bus_load_is_computed_from_the_layout() -> None:
@@ -60,9 +60,9 @@ def test_bus_load_is_computed_from_the_layout() -> None:
         assert b.load == pytest.approx(frames * BITS_PER_FRAME / 1e6)
         assert b.load_imu == pytest.approx((frames + len(b.units) * 200.0) * BITS_PER_FRAME / 1e6)
         assert b.load_imu < 0.70  # IMU calibration fits on every default bus
-    # 56 banks at 50 Hz: 2,800 PROX frames/s for 162 sensors (the spec's 2,700 plus two banks
-    # for the hand's 4-sensor units)
-    assert sum(r.units[u].n_banks for b in r.buses for u in b.units) == 56
+    # 57 banks at 50 Hz: 2,850 PROX frames/s for 162 sensors (the spec's 2,700 plus the banks
+    # that the hand's and the wrist's 4- and 5-sensor units leave partly empty)
+    assert sum(r.units[u].n_banks for b in r.buses for u in b.units) == 57
     assert sum(r.units[u].n_sensors for b in r.buses for u in b.units) == 162
 
 
@@ -72,19 +72,19 @@ def test_layout_over_70_percent_is_refused_naming_bus_and_load() -> None:
         units=(),
         rates=SkinRates(imu_streaming=True),
     )
-    # 2,500 PROX (50 banks) + 24 x 10 STATUS + 24 x 200 IMU frames/s, 130 bit, at 1 Mbit/s
-    expected = (2500 + 240 + 4800) * 130 / 1e6
+    # 2,350 PROX (47 banks) + 23 x 10 STATUS + 23 x 200 IMU frames/s, 130 bit, at 1 Mbit/s
+    expected = (2350 + 230 + 4600) * 130 / 1e6
     with pytest.raises(ConfigError) as info:
         resolve_layout(one_bus, path="skin.toml")
     err = info.value
     assert err.key == "skin.buses[0]"
     assert err.path == "skin.toml"
     assert "'skin0'" in err.problem
-    assert f"{100 * expected:.1f} %" in err.problem  # 98.0 %
+    assert f"{100 * expected:.1f} %" in err.problem  # 93.3 %
     assert "70 %" in err.problem
     # the same buses without IMU streaming fit
     ok = resolve_layout(one_bus.model_copy(update={"rates": SkinConfig().rates}))
-    assert ok.buses[0].load == pytest.approx(2740 * 130 / 1e6)
+    assert ok.buses[0].load == pytest.approx(2580 * 130 / 1e6)
 
 
 def test_layout_json_shape_exactly() -> None:
