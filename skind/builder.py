@@ -120,6 +120,7 @@ def build_components(cfg: SkindConfig, recorder: Any = None) -> Components:
         return body.points_inside(points, margin)
 
     perception = SkinPerception.from_layout(layout, kin, cloud, self_filter=self_filter)
+    perception.localizer.memory_s = cfg.skin.memory_s
     controller = make_controller(
         cc.kind,
         kin,

@@ -233,6 +233,14 @@ class Localizer:
         self.velocities = np.zeros((n, 3))
         self._vr: list[float] = [0.0] * n
         self._mv_vel = self.velocities.reshape(-1).data
+        #: obstacle memory (s): a sensor's last published point stays in the cloud this long
+        #: after its reading, even once the sensor has turned away (it reads free) or its data
+        #: went stale: a target that left a beam's view because the arm moved is not gone.
+        #: 0 disables it. Remembered points carry no velocity.
+        self.memory_s = 0.0
+        self.mem_points = np.zeros((n, 3))
+        self.mem_t = np.full(n, -np.inf)
+        self._mem_mask = np.zeros(n, dtype=bool)
         #: readings further apart than this (s) are not differenced (a gap, not a stream)
         self.velocity_dt_max = 2.5 / max(layout.rates.prox_rate_hz, 1e-9)
 
@@ -446,6 +454,11 @@ class Localizer:
                 self._place_few(kin, idx, raw_mm, t_rx)
             else:
                 self._place(kin, idx, raw_mm, t_rx)
+        if idx.size and self.memory_s > 0.0:
+            pub_idx = idx[self._pub[idx]]
+            if pub_idx.size:
+                self.mem_points[pub_idx] = self.points[pub_idx]
+                self.mem_t[pub_idx] = t_rx[pub_idx]
         # States, every row every cycle: fresh (age within stale_after; NaN is not), then the
         # reading's own state. (Re-evaluating only the placed rows plus the expiring ones was
         # measured slower: numpy's per-call cost dominates at 162 rows, not the row count.)
@@ -457,15 +470,27 @@ class Localizer:
         np.equal(state, UNKNOWN, out=self.unknown_mask)
         self.n_unknown = int(np.count_nonzero(self.unknown_mask))
         # the cloud: the stored points of the fresh, publishable readings
-        kidx = np.logical_and(fresh, self._pub, out=self.kept).nonzero()[0]
+        kept = np.logical_and(fresh, self._pub, out=self.kept)
+        kidx = kept.nonzero()[0]
         n = min(kidx.size, cloud.capacity)
         if n < kidx.size:
             kidx = kidx[:n]
         np.take(self.points, kidx, axis=0, out=cloud.points[:n])
         np.take(self.velocities, kidx, axis=0, out=cloud.velocities[:n])
         cloud.sensor_ids[:n] = kidx
+        if self.memory_s > 0.0:
+            mem = np.greater_equal(self.mem_t, now - self.memory_s, out=self._mem_mask)
+            mem &= ~kept
+            midx = mem.nonzero()[0]
+            m = min(midx.size, cloud.capacity - n)
+            if m > 0:
+                midx = midx[:m]
+                np.take(self.mem_points, midx, axis=0, out=cloud.points[n : n + m])
+                cloud.velocities[n : n + m] = 0.0
+                cloud.sensor_ids[n : n + m] = midx
+                n += m
         cloud.n = n
-        cloud.t = float(t_rx[kidx].max()) if n else float(now)
+        cloud.t = float(t_rx[kidx].max()) if kidx.size else float(now)
         self._n_kept = n
 
     @property

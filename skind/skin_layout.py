@@ -407,6 +407,9 @@ class SkinConfig(Model):
     units: tuple[UnitConfig, ...] = DEFAULT_UNITS
     #: a reading is unknown this long after the receive time of its frame (s; 3 PROX periods).
     stale_after: PositiveFloat = 0.060
+    #: obstacle memory (s): a sensor's last point stays in the cloud this long after its
+    #: reading, even when the sensor has turned away from the target (0 disables it).
+    memory_s: float = Field(default=0.5, ge=0.0, le=5.0)
     #: drop points below this height (m, base frame); None keeps them (algorithms.md: 0.04 m).
     floor_z: float | None = 0.04
     #: refuse a layout whose bus load exceeds this fraction.

@@ -47,3 +47,33 @@ def test_approaching_target_gets_an_approach_velocity_receding_gets_none(kin: Ki
     loc.update(kin, raw, t_rx, t, cloud)
     i = list(cloud.sensor_ids[: cloud.n]).index(s)
     assert float(np.abs(cloud.velocities[i]).max()) == 0.0
+
+
+def test_obstacle_memory_keeps_a_point_after_the_beam_turns_away(kin: Kinematics) -> None:
+    layout = resolve_layout(SkinConfig())
+    loc = Localizer(layout, kin)
+    loc.memory_s = 0.5
+    cloud = ObstacleCloud(256)
+    kin.update(Q_HOME)
+    loc.update_poses(kin)
+    n = layout.n_sensors
+    s = next(i for i in range(n) if (loc.origins[i] + 0.6 * loc.beams[i])[2] > 0.2)
+    raw = np.full(n, 0xFFFF, dtype=np.uint16)
+    t_rx = np.zeros(n)
+    raw[s] = 400
+    loc.update(kin, raw, t_rx, 0.0, cloud)
+    p = loc.points[s].copy()
+    assert s in cloud.sensor_ids[: cloud.n]
+    # the beam turns away: the sensor now reads free, but the target is remembered
+    for k, t in enumerate((0.02, 0.2, 0.45)):
+        raw[s] = 0xFFFF
+        t_rx[:] = t
+        loc.update(kin, raw, t_rx, t, cloud)
+        ids = list(cloud.sensor_ids[: cloud.n])
+        assert ids == [s], k
+        np.testing.assert_allclose(cloud.points[0], p)
+        assert not cloud.velocities[0].any()
+        assert loc.state[s] == 0  # the sensor itself reports free space
+    t_rx[:] = 0.55
+    loc.update(kin, raw, t_rx, 0.55, cloud)
+    assert cloud.n == 0  # forgotten after memory_s
