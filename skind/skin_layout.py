@@ -225,7 +225,7 @@ class SkinEmulatorConfig(Model):
     #: a reading is the nearest target in the cone. 0 gives pencil beams.
     fov_deg: float = Field(default=25.0, ge=0.0, lt=90.0)
     #: rays sampling the cone around each beam (besides the beam itself).
-    fov_rays: int = Field(default=6, ge=0, le=32)
+    fov_rays: int = Field(default=4, ge=0, le=32)
 
 
 # -- the default layout ----------------------------------------------------------------------
