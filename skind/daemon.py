@@ -19,6 +19,7 @@ The loop thread owns the mode; Zenoh threads only queue commands (a ``deque``) a
 from __future__ import annotations
 
 import collections
+import gc
 import logging
 import math
 import signal
@@ -526,6 +527,10 @@ def run_daemon(
         daemon.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        # undo gc.freeze (skind.rt) so that the daemon's objects are freed before interpreter
+        # teardown instead of being reported as leaked by the extension modules
+        gc.unfreeze()
+        gc.collect()
     return 0
 
 
