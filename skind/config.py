@@ -266,9 +266,16 @@ def parse_config(data: dict[str, Any], path: Path | str | None = None) -> SkindC
 
 
 def load_config(path: Path | str | None = None) -> SkindConfig:
-    """Load and validate a TOML configuration file; None gives the embedded default."""
+    """Load and validate a TOML configuration file; None gives the embedded default.
+
+    The embedded default is ``config/sim.toml`` in a source checkout; an installed wheel has no
+    ``config/`` folder and uses the model defaults, which that file spells out (a test keeps the
+    two equal).
+    """
     if path is None:
         path = CONFIG_DIR / "sim.toml"
+        if not path.is_file():
+            return SkindConfig()
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")

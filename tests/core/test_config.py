@@ -94,3 +94,8 @@ def test_check_config_cli(tmp_path: Path) -> None:
     res = _skind("check-config", str(bad))
     assert res.returncode == 2
     assert str(bad) in res.stderr and "controller.kind" in res.stderr
+
+
+def test_sim_toml_spells_out_the_model_defaults() -> None:
+    """An installed wheel (no config/ folder) falls back to SkindConfig(): the same thing."""
+    assert load_config(CONFIG_DIR / "sim.toml") == SkindConfig()
