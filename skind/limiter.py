@@ -64,28 +64,9 @@ class Limiter:
         self.v_max = np.asarray(dq_max, dtype=float) * margin
         self.a_max = np.asarray(ddq_max, dtype=float) * margin
         self.j_max = np.asarray(dddq_max, dtype=float) * margin
-        self._otg = ruckig.Ruckig(self.n, period)
-        self._inp = ruckig.InputParameter(self.n)
-        self._out = ruckig.OutputParameter(self.n)
-        inp = self._inp
-        inp.control_interface = ruckig.ControlInterface.Velocity
-        inp.synchronization = ruckig.Synchronization.No
-        inp.max_velocity = self.v_max.tolist()
-        inp.max_acceleration = self.a_max.tolist()
-        inp.max_jerk = self.j_max.tolist()
-        inp.target_acceleration = [0.0] * self.n
+        self._otg, self._inp, self._out = self._velocity_filter()
         # a second, independent instance used only to brake when the first one fails
-        self._brake_otg = ruckig.Ruckig(self.n, period)
-        self._brake_inp = ruckig.InputParameter(self.n)
-        self._brake_out = ruckig.OutputParameter(self.n)
-        b = self._brake_inp
-        b.control_interface = ruckig.ControlInterface.Velocity
-        b.synchronization = ruckig.Synchronization.No
-        b.max_velocity = self.v_max.tolist()
-        b.max_acceleration = self.a_max.tolist()
-        b.max_jerk = self.j_max.tolist()
-        b.target_velocity = [0.0] * self.n
-        b.target_acceleration = [0.0] * self.n
+        self._brake_otg, self._brake_inp, self._brake_out = self._velocity_filter()
         #: commanded velocity (rad/s), acceleration (rad/s^2), jerk (rad/s^3) of the last step
         self.velocity = np.zeros(self.n)
         self.acceleration = np.zeros(self.n)
@@ -95,6 +76,21 @@ class Limiter:
         self.errors = 0
         self.last_error: str | None = None
         self.reset(np.zeros(self.n))
+
+    def _velocity_filter(
+        self,
+    ) -> tuple[ruckig.Ruckig, ruckig.InputParameter, ruckig.OutputParameter]:
+        """A ruckig instance in the velocity interface with this limiter's limits, target 0."""
+        otg = ruckig.Ruckig(self.n, self.period)
+        inp = ruckig.InputParameter(self.n)
+        inp.control_interface = ruckig.ControlInterface.Velocity
+        inp.synchronization = ruckig.Synchronization.No
+        inp.max_velocity = self.v_max.tolist()
+        inp.max_acceleration = self.a_max.tolist()
+        inp.max_jerk = self.j_max.tolist()
+        inp.target_velocity = [0.0] * self.n
+        inp.target_acceleration = [0.0] * self.n
+        return otg, inp, ruckig.OutputParameter(self.n)
 
     def reset(self, velocity: FloatArray, acceleration: FloatArray | None = None) -> None:
         """Start from a measured state (rad/s, rad/s^2), e.g. at activation or after a fault."""

@@ -11,16 +11,7 @@ from drivers.skin_can.crc import (
     frame_crc,
     id_prefix_register,
 )
-
-
-def bitwise_crc8(data: bytes) -> int:
-    """Textbook MSB-first CRC: poly 0x1D, init 0xFF, no reflection, xorout 0xFF."""
-    reg = 0xFF
-    for byte in data:
-        reg ^= byte
-        for _ in range(8):
-            reg = ((reg << 1) ^ 0x1D) & 0xFF if reg & 0x80 else (reg << 1) & 0xFF
-    return reg ^ 0xFF
+from tests.drivers.oracle import bitwise_crc8
 
 
 def test_check_value_of_123456789_is_0x4b() -> None:

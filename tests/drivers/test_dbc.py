@@ -22,15 +22,7 @@ from drivers.skin_can import (
     make_id,
     make_message,
 )
-
-
-def bitwise_crc8(data: bytes) -> int:
-    reg = 0xFF
-    for byte in data:
-        reg ^= byte
-        for _ in range(8):
-            reg = ((reg << 1) ^ 0x1D) & 0xFF if reg & 0x80 else (reg << 1) & 0xFF
-    return reg ^ 0xFF
+from tests.drivers.oracle import bitwise_crc8
 
 
 @pytest.fixture(scope="module")

@@ -27,17 +27,9 @@ from drivers.skin_can import (
     prox_message,
     status_message,
 )
+from tests.drivers.oracle import bitwise_crc8
 
 # --- independent helpers, written from the spec only -------------------------------------
-
-
-def bitwise_crc8(data: bytes) -> int:
-    reg = 0xFF
-    for byte in data:
-        reg ^= byte
-        for _ in range(8):
-            reg = ((reg << 1) ^ 0x1D) & 0xFF if reg & 0x80 else (reg << 1) & 0xFF
-    return reg ^ 0xFF
 
 
 def hand_frame(ftype: int, unit: int, payload6: bytes, bank: int, counter: int) -> can.Message:
