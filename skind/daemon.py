@@ -108,7 +108,6 @@ class Daemon:
         self._recover_lock = threading.Lock()
         self._stop_event = threading.Event()
         self._target = np.zeros(n)
-        self._reached_since: float | None = None
         self._state_every = max(1, round(cfg.loop.rate_hz / cfg.zenoh.state_rate_hz))
         self._last_watchdog = 0.0
         self._points_t = -math.inf
@@ -302,7 +301,6 @@ class Daemon:
                 self.c.tracker.set_goal(goal.position, goal.orientation, goal.max_speed)
                 self.goal_id = goal.id
                 self.stop_cause = None
-                self._reached_since = None
                 self._mode = Mode.MOVING
 
     def _control(self, st: JointState) -> None:
