@@ -18,12 +18,11 @@ import time
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from skind.config import SkindConfig
-from skind.daemon import Daemon, Mode
+from skind.daemon import Daemon
 from skind.goals import Goal
 from skind.scenario import Scenario
 
@@ -99,10 +98,6 @@ def _run(
             assert ob.half_extents is not None
             bodies.append(world.add_box(ob.half_extents, p0))
     period = cfg.loop.period
-    lim = cfg.robot.limits
-    v_max = np.array(lim.dq_max)
-    a_max = np.array(lim.ddq_max)
-    j_max = np.array(lim.dddq_max)
     emulator = daemon.c.emulator
     if emulator is not None and hasattr(emulator, "power_on"):
         emulator.power_on(world.t)
@@ -124,9 +119,6 @@ def _run(
     clearance = np.zeros(n)
     err = np.zeros(n)
     compute = np.zeros(n)
-    vr = ar = jr = 0.0
-    prev_v = daemon.c.limiter.velocity.copy()
-    prev_a = np.zeros_like(prev_v)
     goal_p = np.array(sc.goal.position)
     stats = daemon.stats
     misses = 0
@@ -143,15 +135,6 @@ def _run(
             if c > period:
                 misses += 1
         ts[k] = daemon.t - t0
-        v = daemon.c.limiter.velocity
-        a = (v - prev_v) / period
-        jerk = (a - prev_a) / period
-        vr = max(vr, float(np.max(np.abs(v) / v_max)))
-        ar = max(ar, float(np.max(np.abs(a) / a_max)))
-        if k > 0:
-            jr = max(jr, float(np.max(np.abs(jerk) / j_max)))
-        prev_v[:] = v
-        prev_a[:] = a
         clearance[k] = world.min_clearance(CLEARANCE_CAP) if bodies else math.inf
         p, _ = daemon.c.kin.tool_pose()
         err[k] = float(np.linalg.norm(p - goal_p))
@@ -169,9 +152,10 @@ def _run(
         final_error=float(err[-1]),
         min_clearance=min_clear,
         collisions=int(np.sum(clearance <= 0.0)) if bodies else 0,
-        max_velocity_ratio=vr,
-        max_acceleration_ratio=ar,
-        max_jerk_ratio=jr,
+        # what was commanded, from the daemon's own monitor (the warm-up holds at rest)
+        max_velocity_ratio=daemon.monitor.max_velocity_ratio,
+        max_acceleration_ratio=daemon.monitor.max_acceleration_ratio,
+        max_jerk_ratio=daemon.monitor.max_jerk_ratio,
         deadline_misses=misses,
         cycle_us_p50=float(p50),
         cycle_us_p99=float(p99),
@@ -301,11 +285,3 @@ def run_bench(
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps([asdict(r) for r in results], indent=2))
     return results
-
-
-def results_json(results: list[BenchResult]) -> list[dict[str, Any]]:
-    """The spec's JSON objects."""
-    return [asdict(r) for r in results]
-
-
-__all__ = ["BenchResult", "Mode", "run_bench", "run_scenario"]

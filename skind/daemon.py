@@ -530,8 +530,3 @@ def run_daemon(
         gc.unfreeze()
         gc.collect()
     return 0
-
-
-def finite_or_none(x: float | None) -> float | None:
-    """``x`` if it is a finite number, else None (JSON has no NaN)."""
-    return x if x is not None and math.isfinite(x) else None
