@@ -3,7 +3,8 @@
 #   --ulimit memlock=-1 --network host skind
 FROM python:3.11-slim-bookworm
 
-ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 VIRTUAL_ENV=/opt/skind
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 VIRTUAL_ENV=/opt/skind \
+    NUMBA_CACHE_DIR=/var/cache/skind
 RUN python -m venv /opt/skind
 ENV PATH=/opt/skind/bin:$PATH
 
@@ -15,8 +16,11 @@ COPY drivers ./drivers
 RUN pip install --no-cache-dir '.[franka]'
 
 COPY config /etc/skind
-RUN cp /etc/skind/sim.toml /etc/skind/skind.toml && useradd --system --no-create-home skind
+RUN cp /etc/skind/sim.toml /etc/skind/skind.toml && useradd --system --no-create-home skind \
+    && mkdir -p /var/cache/skind && chown skind /var/cache/skind
 USER skind
+# compile the numba kernels once, into the image's cache
+RUN skind check-config /etc/skind/skind.toml --build
 EXPOSE 7447
 ENTRYPOINT ["skind"]
 CMD ["run", "--config", "/etc/skind/skind.toml"]

@@ -1,6 +1,7 @@
 """Skin perception benchmark: localization of 162 sensors per cycle, and the emulated skin's cost.
 
     PYTHONPATH=. python benchmarks/localization.py [--cycles N] [--gc] [--self-filter]
+        [--capsule-filter] [--memory S] [--daemon]
 
 In a lockstep 1 kHz simulation (pybullet world, the default 162-sensor layout, a sphere near the
 arm, joints 1 and 4 swinging), each cycle runs what the daemon runs for the skin, and each stage
@@ -9,14 +10,18 @@ is timed separately with ``perf_counter``:
 * ``poll``: ``SkinSource.poll``: drain both virtual buses, decode.
 * ``localize``: :meth:`Localizer.update` alone: place the new readings (about 8 of 162 per
   cycle, reported as "placed"), states of all sensors, cloud fill. ``--self-filter`` adds the
-  daemon's self filter (``BodyModel.points_inside`` with the configured margin), evaluated on
-  the newly placed points only.
+  daemon's self filter (``BodyModel.points_inside`` with the configured margin, called from
+  Python as skind.builder wires it), evaluated on the newly placed points only;
+  ``--capsule-filter`` the same test as a :class:`~skind.localization.CapsuleSelfFilter`,
+  evaluated inside the localizer's compiled kernel. ``--memory S`` turns the obstacle memory
+  on. ``--daemon`` is the daemon's configuration: ``--self-filter`` and the configured memory.
 * ``perception``: ``poll`` + ``localize``: the skin's share of the control cycle.
 * ``emulator``: :meth:`SkinEmulator.tick` (ray casts of the due units, frames encoded and sent
   on two virtual buses with one listener each, or two with ``--recorder``), which the daemon
   runs after the cycle's compute time.
 * ``skin loop``: ``kin.update`` + ``perception`` + ``emulator``: a loop with the emulated skin
-  and no controller.
+  and no controller (with a self filter, ``kin.update`` includes the body model's update, as
+  in the daemon's cycle).
 
 As in the daemon's loop thread (skind.rt with the default RealtimeConfig), the GC is frozen and
 disabled during the timed cycles (``--gc`` keeps it on) and Python's thread switch interval is
@@ -39,7 +44,7 @@ from hal.skin_emulator import SkinEmulator, open_emulator_buses
 from skind.config import PANDA_Q_READY, load_config
 from skind.control.body import BodyModel
 from skind.kinematics import Kinematics, resolve_urdf
-from skind.localization import SkinPerception
+from skind.localization import CapsuleSelfFilter, SelfFilter, SkinPerception
 from skind.recording import Recorder
 from skind.skin_layout import SkinConfig, emulated_units, resolve_layout, source_buses
 from skind.types import ObstacleCloud
@@ -62,9 +67,21 @@ def main() -> None:
     ap.add_argument(
         "--self-filter",
         action="store_true",
-        help="the daemon's self filter (body capsules + margin)",
+        help="the daemon's self filter (body capsules + margin), called from Python",
+    )
+    ap.add_argument(
+        "--capsule-filter",
+        action="store_true",
+        help="the same self filter, evaluated inside the localizer's kernel",
+    )
+    ap.add_argument("--memory", type=float, default=0.0, help="obstacle memory (s), 0 off")
+    ap.add_argument(
+        "--daemon", action="store_true", help="as the daemon: --self-filter, configured memory"
     )
     args = ap.parse_args()
+    if args.daemon:
+        args.self_filter = True
+        args.memory = load_config().skin.memory_s
 
     tag = uuid.uuid4().hex[:8]
     base = SkinConfig()
@@ -81,16 +98,20 @@ def main() -> None:
     world.add_sphere(0.12, (0.0, 0.40, 0.60))
     kin = Kinematics(URDF, JOINTS)
     cloud = ObstacleCloud(256)
-    self_filter = None
-    if args.self_filter:
+    self_filter: SelfFilter | None = None
+    body: BodyModel | None = None
+    if args.self_filter or args.capsule_filter:
         body_cfg = load_config().robot.body
         body = BodyModel(kin, body_cfg)
         margin = body_cfg.self_filter_margin
 
-        def self_filter(points: np.ndarray) -> np.ndarray:
+        def python_filter(points: np.ndarray) -> np.ndarray:
             return body.points_inside(points, margin)
 
+        self_filter = CapsuleSelfFilter(body, margin) if args.capsule_filter else python_filter
+
     perception = SkinPerception.from_layout(layout, kin, cloud, self_filter=self_filter)
+    perception.localizer.memory_s = args.memory
     perception.open()
     tmp = tempfile.TemporaryDirectory()
     recorder = (
@@ -126,6 +147,8 @@ def main() -> None:
             world.set_joints(q.tolist())
             c0 = pc()
             kin.update(q)
+            if body is not None:
+                body.update(kin)  # the capsules the self filter tests against
             c1 = pc()
             src.poll(t)
             c2 = pc()
@@ -151,11 +174,14 @@ def main() -> None:
         world.close()
         tmp.cleanup()
     s = emu.stats
+    filter_name = (
+        "capsule (in kernel)" if args.capsule_filter else ("python" if args.self_filter else "off")
+    )
     print(
         f"skin benchmark: {layout.n_sensors} sensors, {len(layout.units)} units, "
         f"{args.cycles} cycles at 1 kHz (sim time), gc {'on' if args.gc else 'off'}, "
         f"recorder {'on' if recorder is not None else 'off'}, "
-        f"self filter {'on' if args.self_filter else 'off'}"
+        f"self filter {filter_name}, memory {args.memory:g} s"
     )
     print(f"  poll (2 virtual buses)   {_pct(t_poll)}")
     print(

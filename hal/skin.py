@@ -8,11 +8,12 @@ the localizer's job (skind), and it never raises into the loop.
 
 Draining costs one ``bus.recv(timeout=0)`` per frame plus, on a generic bus, one more that
 finds nothing. On a python-can ``virtual`` bus without filters (the emulated skin) the source
-asks the bus's receive queue whether it holds anything (``queue.Queue.empty``, public API of
-the queue the bus exposes as ``bus.queue``) before each ``recv``, which saves that last,
-empty ``recv`` per bus and cycle (about 2-3 µs each, the bulk of an idle poll). Frames are still
-read with the bus's public ``recv``; every other interface (``socketcan``, ...) is drained
-through :class:`~drivers.skin_can.reader.BusReader` as before.
+first asks the bus's receive queue how many frames it holds (``queue.Queue.qsize``, public API
+of the queue the bus exposes as ``bus.queue``) and reads that many with the bus's public
+``recv``: no final, empty ``recv`` per bus and cycle (about 2-3 µs each, the bulk of an idle
+poll) and no emptiness check per frame. Frames that arrive during the drain are read by the
+next poll. Every other interface (``socketcan``, ...) is drained through
+:class:`~drivers.skin_can.reader.BusReader` as before.
 
 This module also re-exports the driver types the rest of skind needs (``UnitSpec``,
 ``Counters``, ``replay_log``, ...), so that skind reaches the CAN driver only through the HAL.
@@ -25,6 +26,7 @@ import math
 import queue
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import can
 import numpy as np
@@ -152,6 +154,9 @@ class SkinSource:
         # per reader: the receive queue of a filter-less virtual bus (fast drain), else None
         self._queues: list[queue.Queue[can.Message] | None] = []
         self.last_rx = np.full(len(self.buses), -np.inf)
+        self._last_rx_mv = cast("memoryview[float]", self.last_rx.data)
+        # per bus, (index, reader, queue or None): what _drain walks
+        self._drains: list[tuple[int, BusReader, queue.Queue[can.Message] | None]] = []
         self.readers: list[BusReader] = []
         self.poll_errors = 0
         self.last_error: str | None = None
@@ -177,8 +182,10 @@ class SkinSource:
                     f"skin bus {spec.name!r} ({spec.interface} channel {spec.channel!r}) cannot "
                     f"be opened: {type(exc).__name__}: {exc}"
                 ) from exc
-            self.readers.append(BusReader(bus, dec))
+            reader = BusReader(bus, dec)
+            self.readers.append(reader)
             self._queues.append(_virtual_queue(bus))
+            self._drains.append((len(self._drains), reader, self._queues[-1]))
         self._closed = False
 
     def close(self) -> None:
@@ -187,6 +194,7 @@ class SkinSource:
             r.close()
         self.readers = []
         self._queues = []
+        self._drains = []
         self._closed = True
 
     def __enter__(self) -> SkinSource:
@@ -219,15 +227,19 @@ class SkinSource:
         """Read what arrived on every bus into the decoders (the hook); return frames read."""
         total = 0
         limit = self.max_frames_per_poll
-        for i, (r, q) in enumerate(zip(self.readers, self._queues, strict=True)):
+        last_rx = self._last_rx_mv
+        for i, r, q in self._drains:
             if q is None:
                 k = r.drain(now, limit)
-            elif r.closed or q.empty():
+            elif r.closed:
                 continue
             else:
-                k = _drain_virtual(r, q, now, limit)
+                k = q.qsize()
+                if not k:
+                    continue
+                k = _drain_virtual(r, min(k, limit), now)
             if k:
-                self.last_rx[i] = now
+                last_rx[i] = now
                 total += k
         return total
 
@@ -302,19 +314,19 @@ def _virtual_queue(bus: can.BusABC) -> queue.Queue[can.Message] | None:
     return q if isinstance(q, queue.Queue) else None
 
 
-def _drain_virtual(r: BusReader, q: queue.Queue[can.Message], now: float, limit: int) -> int:
-    """Drain a virtual bus like ``BusReader.drain``, without its final, empty ``recv``.
+def _drain_virtual(r: BusReader, count: int, now: float) -> int:
+    """Read ``count`` frames (the queue's size) of a virtual bus like ``BusReader.drain``.
 
-    Same contract: at most ``limit`` frames read, each fed with ``now`` (or its own timestamp
-    when the reader says so); an exception from ``recv`` is counted in the reader's
-    ``bus_errors`` and ends the drain. Returns the frames fed.
+    Same contract: each frame is fed with ``now`` (or its own timestamp when the reader says
+    so); an exception from ``recv`` is counted in the reader's ``bus_errors`` and ends the
+    drain; a ``recv`` that finds nothing (a frame refused by filters set after open) counts
+    as a read. Returns the frames fed.
     """
     recv = r.bus.recv
     feed = r.decoder.feed
     use_ts = r.use_msg_timestamp
-    n = reads = 0
-    while reads < limit and not q.empty():
-        reads += 1
+    n = 0
+    for _ in range(count):
         try:
             msg = recv(0.0)
         except Exception as exc:  # can.CanError (a closed bus), like BusReader.drain

@@ -37,10 +37,12 @@ from skind.builder import Components, attach_emulator, build_components
 from skind.config import SkindConfig
 from skind.errors import GoalError, SkindError
 from skind.goals import Goal
+from skind.jit import kernel
 from skind.limiter import CommandMonitor, LimiterOutcome
 from skind.sdnotify import Notifier
 from skind.timing import CycleStats, HybridTimer
 from skind.tracking import matrix_to_quat
+from skind.types import FloatArray
 
 log = logging.getLogger("skind")
 
@@ -111,6 +113,7 @@ class Daemon:
         self._state_every = max(1, round(cfg.loop.rate_hz / cfg.zenoh.state_rate_hz))
         self._last_watchdog = 0.0
         self._points_t = -math.inf
+        max_abs(self.state.dq)  # compile before the first cycle
         self.t = 0.0
         self.started = False
         self.closed = False
@@ -335,7 +338,7 @@ class Daemon:
 
     def _update_reached(self, st: JointState) -> None:
         tracker = self.c.tracker
-        settled = float(np.max(np.abs(st.dq))) < self.cfg.controller.goal.settle_speed
+        settled = max_abs(st.dq) < self.cfg.controller.goal.settle_speed
         if tracker.within_tolerance() and settled:
             self._mode = Mode.REACHED
         elif self._mode == Mode.REACHED and tracker.position_error > 2 * tracker.cfg.tolerance:
@@ -439,6 +442,17 @@ class Daemon:
         if now - self._last_watchdog >= interval and self._mode != Mode.FAULT:
             self._last_watchdog = now
             self.notifier.watchdog()
+
+
+@kernel
+def max_abs(x: FloatArray) -> float:
+    """``max(|x|)`` of a non-empty vector (NaN if it holds one), as ``np.max(np.abs(x))``."""
+    peak = abs(x[0])
+    for i in range(1, x.shape[0]):
+        a = abs(x[i])
+        if a > peak or a != a:
+            peak = a
+    return float(peak)
 
 
 def arm_time(arm: ArmBackend, st: JointState) -> float:

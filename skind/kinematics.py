@@ -88,6 +88,8 @@ class Kinematics:
         self.tool_id = model.getFrameId(self.TOOL_FRAME)
         self.q = np.zeros(self.nq)
         self._J6 = np.zeros((6, self.nq))
+        self._tool_pose: tuple[FloatArray, FloatArray] | None = None
+        self._tool_pose_of: object = None  # the data object the cached pose views point into
         self.update(self.q)
 
     # -- per-cycle -------------------------------------------------------------------------
@@ -118,8 +120,23 @@ class Kinematics:
         return np.asarray(self.data.oMf[frame_id].homogeneous)
 
     def tool_pose(self) -> tuple[FloatArray, FloatArray]:
-        """Tool (end-effector) position (3,) m and rotation (3, 3) in the base frame."""
-        return self.frame_pose(self.tool_id)
+        """Tool (end-effector) position (3,) m and rotation (3, 3) in the base frame.
+
+        Live views of ``data.oMf`` (as :meth:`frame_pose`), made once per data object when
+        pinocchio hands out views (it does: the placements never move), else fetched anew.
+        """
+        if self._tool_pose_of is self.data and self._tool_pose is not None:
+            return self._tool_pose
+        pose = self.frame_pose(self.tool_id)
+        again = self.frame_pose(self.tool_id)
+        live = all(
+            not a.flags.owndata
+            and a.__array_interface__["data"][0] == b.__array_interface__["data"][0]
+            for a, b in zip(pose, again, strict=True)
+        )
+        if live:
+            self._tool_pose, self._tool_pose_of = pose, self.data
+        return pose
 
     def frame_jacobian(self, frame_id: int, out: FloatArray | None = None) -> FloatArray:
         """6 x nq Jacobian of a frame (linear rows first), base-frame axes."""

@@ -18,6 +18,8 @@ import numpy as np
 import ruckig
 from numpy.typing import NDArray
 
+from skind.jit import kernel
+
 FloatArray = NDArray[np.float64]
 
 
@@ -72,10 +74,11 @@ class Limiter:
         self.acceleration = np.zeros(self.n)
         self.jerk = np.zeros(self.n)
         self._target = np.zeros(self.n)
-        self._prev_acc = np.zeros(self.n)
         self.errors = 0
         self.last_error: str | None = None
         self.reset(np.zeros(self.n))
+        _clip_target(self._target, self.v_max, self._target)  # compile before the first cycle
+        self.at_rest()
 
     def _velocity_filter(
         self,
@@ -104,11 +107,8 @@ class Limiter:
     def step(self, target: FloatArray) -> LimiterOutcome:
         """Advance one period towards ``target`` (rad/s); the command is in ``self.velocity``."""
         tgt = self._target
-        if not math.isfinite(float(np.add.reduce(target))):
-            # a NaN or inf anywhere: never pass it on; brake instead
-            tgt[:] = 0.0
-        else:
-            np.clip(target, -self.v_max, self.v_max, out=tgt)
+        # a NaN or inf anywhere: never pass it on; brake instead (target 0)
+        _clip_target(target, self.v_max, tgt)
         inp, out = self._inp, self._out
         inp.target_velocity = tgt.tolist()
         try:
@@ -118,7 +118,6 @@ class Limiter:
         outcome = _RESULT_OUTCOME.get(result)
         if outcome is None:
             return self._fail(f"ruckig returned {result!r}")
-        self._prev_acc[:] = self.acceleration
         self.velocity[:] = out.new_velocity
         self.acceleration[:] = out.new_acceleration
         self.jerk[:] = out.new_jerk
@@ -132,9 +131,7 @@ class Limiter:
 
     def at_rest(self, tol: float = 1e-6) -> bool:
         """True when the commanded velocity and acceleration are zero (within ``tol``)."""
-        return bool(
-            np.all(np.abs(self.velocity) <= tol) and np.all(np.abs(self.acceleration) <= tol)
-        )
+        return _at_rest(self.velocity, self.acceleration, tol)
 
     def _fail(self, why: str) -> LimiterOutcome:
         """Brake to zero with the independent brake instance (or, if that fails too, by hand)."""
@@ -190,45 +187,39 @@ class CommandMonitor:
         self.inv_a = 1.0 / (np.asarray(ddq_max, dtype=float) * period)
         self.inv_j = 1.0 / (np.asarray(dddq_max, dtype=float) * period * period)
         n = len(dq_max)
-        self._v = np.zeros(n)
-        self._dv = np.zeros(n)
-        self._tmp = np.zeros(n)
-        self._ddv = np.zeros(n)
+        self._inv = np.stack([self.inv_v, self.inv_a, self.inv_j])
+        # rows: last velocity, its first and second backward differences (per period)
+        self._hist = np.zeros((3, n))
+        self._max = np.zeros(3)
         self.samples = 0
-        self.max_velocity_ratio = 0.0
-        self.max_acceleration_ratio = 0.0
-        self.max_jerk_ratio = 0.0
+        _observe(self._hist[0], self._hist, self._inv, 0, self._max)  # compile now
+        self._hist[:] = 0.0
+        self._max[:] = 0.0
+
+    @property
+    def max_velocity_ratio(self) -> float:
+        """Largest ``|v| / dq_max`` so far."""
+        return float(self._max[0])
+
+    @property
+    def max_acceleration_ratio(self) -> float:
+        """Largest ``|dv / T| / ddq_max`` so far."""
+        return float(self._max[1])
+
+    @property
+    def max_jerk_ratio(self) -> float:
+        """Largest ``|d2v / T^2| / dddq_max`` so far."""
+        return float(self._max[2])
 
     def reset(self, velocity: FloatArray) -> None:
         """Restart differencing from ``velocity`` (rad/s), e.g. after a fault; keeps the maxima."""
-        self._v[:] = velocity
-        self._dv[:] = 0.0
+        self._hist[0] = velocity
+        self._hist[1] = 0.0
         self.samples = 0
 
     def observe(self, v: FloatArray) -> None:
         """Account for the next commanded velocity (rad/s)."""
-        tmp = self._tmp
-        np.subtract(v, self._v, out=tmp)  # dv (rad/s per period)
-        np.subtract(tmp, self._dv, out=self._ddv)
-        self._dv[:] = tmp
-        self._v[:] = v
-        np.abs(v, out=tmp)
-        tmp *= self.inv_v
-        r = float(tmp.max())
-        if r > self.max_velocity_ratio:
-            self.max_velocity_ratio = r
-        if self.samples >= 1:
-            np.abs(self._dv, out=tmp)
-            tmp *= self.inv_a
-            r = float(tmp.max())
-            if r > self.max_acceleration_ratio:
-                self.max_acceleration_ratio = r
-        if self.samples >= 2:
-            np.abs(self._ddv, out=tmp)
-            tmp *= self.inv_j
-            r = float(tmp.max())
-            if r > self.max_jerk_ratio:
-                self.max_jerk_ratio = r
+        _observe(v, self._hist, self._inv, self.samples, self._max)
         self.samples += 1
 
     def as_dict(self) -> dict[str, float]:
@@ -238,3 +229,52 @@ class CommandMonitor:
             "max_acceleration_ratio": self.max_acceleration_ratio,
             "max_jerk_ratio": self.max_jerk_ratio,
         }
+
+
+@kernel
+def _clip_target(target: FloatArray, v_max: FloatArray, out: FloatArray) -> None:
+    """``out = clip(target, -v_max, v_max)``, or zeros if ``target`` holds a NaN or inf."""
+    total = 0.0
+    for c in range(target.shape[0]):
+        total += target[c]
+    if not math.isfinite(total):
+        out[:] = 0.0
+        return
+    for c in range(target.shape[0]):
+        out[c] = min(max(target[c], -v_max[c]), v_max[c])
+
+
+@kernel
+def _at_rest(velocity: FloatArray, acceleration: FloatArray, tol: float) -> bool:
+    """``|velocity| <= tol`` and ``|acceleration| <= tol`` everywhere."""
+    for c in range(velocity.shape[0]):
+        if not (abs(velocity[c]) <= tol and abs(acceleration[c]) <= tol):
+            return False
+    return True
+
+
+@kernel
+def _observe(
+    v: FloatArray, hist: FloatArray, inv: FloatArray, samples: int, maxima: FloatArray
+) -> None:
+    """One :meth:`CommandMonitor.observe`: differences into ``hist``, ratios into ``maxima``.
+
+    ``hist`` rows: previous velocity, first difference, second difference; ``inv`` rows: the
+    reciprocal velocity, per-period acceleration and per-period^2 jerk limits.
+    """
+    n = v.shape[0]
+    for c in range(n):
+        dv = v[c] - hist[0, c]  # rad/s per period
+        hist[2, c] = dv - hist[1, c]
+        hist[1, c] = dv
+        hist[0, c] = v[c]
+    for row in range(3):
+        if row > samples:  # a difference needs that many earlier samples
+            break
+        peak = abs(hist[row, 0]) * inv[row, 0]
+        for c in range(1, n):
+            r = abs(hist[row, c]) * inv[row, c]
+            if r > peak:
+                peak = r
+        if peak > maxima[row]:
+            maxima[row] = peak

@@ -12,11 +12,13 @@ sensor's next reading. It does **not** re-project stored readings through the cu
 each cycle: that would carry every old point along with the arm (a point measured 15 ms ago
 on a moving link would move with the link although the obstacle did not). Per cycle, only the
 sensors whose reading changed since the last update (about 8 of 162 in steady state, i.e. the
-2-3 PROX frames received) are placed: row by row in plain floats when they are few (the link's
-transform read once per run of sensors on one link), with one small matmul per run when many
-(the first update, :meth:`Localizer.update_poses`). Everything else per cycle is a few
-whole-array operations: freshness, the three states and the cloud rebuilt from the stored
-points.
+2-3 PROX frames received) are placed, row by row, through their link's transform of that
+cycle. The whole cycle (change detection, placement, approach velocities, states, obstacle
+memory and the cloud) is one compiled kernel (:mod:`skind.jit`) over preallocated per-sensor
+tables, reading the link transforms in place from pinocchio's frame placements: at 162 rows,
+numpy's per-call cost (microseconds per call once the rest of the cycle has evicted it from the
+caches), not the arithmetic, was what cost. A Python self filter is called between the
+kernel's two halves, on the newly placed candidate points only.
 
 Each sensor is in one of three states (int8 codes):
 
@@ -49,20 +51,26 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
+from numpy.lib.stride_tricks import as_strided
 from numpy.typing import NDArray
 
 from hal.skin import DIST_FAULT, SkinSource
+from skind.jit import kernel
 from skind.kinematics import Kinematics
 from skind.skin_layout import ResolvedLayout, make_skin_source
 from skind.types import ObstacleCloud
+
+if TYPE_CHECKING:
+    from skind.control.body import BodyModel
 
 __all__ = [
     "FREE",
     "POINT",
     "UNKNOWN",
+    "CapsuleSelfFilter",
     "Localizer",
     "SelfFilter",
     "SkinPerception",
@@ -71,24 +79,400 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+Int8Array = NDArray[np.int8]
+Int64Array = NDArray[np.int64]
 
 POINT: Final = 1
 FREE: Final = 0
 UNKNOWN: Final = -1
 
-_N_CODES: Final = 0x10000
-_SCALAR_MAX: Final = 24  # up to this many new readings per cycle, place them one by one
+#: up to this many new readings in one update are a stream (each differenced against the
+#: sensor's previous reading for the approach velocity); more (the first update, the end of a
+#: gap) are a batch, placed with zero velocity
+_SCALAR_MAX: Final = 24
 
 SelfFilter = Callable[[FloatArray], BoolArray]
-"""``f(points (m, 3) base frame) -> (m,) bool``: True for the points to drop (on the robot)."""
+"""``f(points (m, 3) base frame) -> (m,) bool``: True for the points to drop (on the robot).
+
+``points`` is a view of a scratch buffer, valid during the call only."""
 
 
 #: approach speeds (m/s) outside (-VELOCITY_MAX, -VELOCITY_DEADBAND) are taken as 0: above the
 #: maximum the beam jumped to another object, under the deadband it is range noise
-VELOCITY_MAX = 2.0
-VELOCITY_DEADBAND = 0.03
+VELOCITY_MAX: Final = 2.0
+VELOCITY_DEADBAND: Final = 0.03
 #: weight of the newest difference in the smoothed approach speed
-VELOCITY_ALPHA = 0.5
+VELOCITY_ALPHA: Final = 0.5
+
+#: doubles per pinocchio SE3 in ``data.oMf``: a column-major 3x3 rotation, then the translation
+_SE3_DOUBLES: Final = 12
+
+# Columns of the per-sensor float table (one row per sensor; the public arrays are views).
+_F_ORIGIN: Final = 0  # 3: sensor origin, base frame, at the reading's placement
+_F_BEAM: Final = 3  # 3: beam direction (unit), base frame
+_F_POINT: Final = 6  # 3: origin + distance * beam
+_F_DIST: Final = 9  # the reading (m)
+_F_T: Final = 10  # receive time of the placed reading (s)
+_F_RAW: Final = 11  # code of the placed reading
+_F_VR: Final = 12  # smoothed approach speed along the beam (m/s)
+_F_VEL: Final = 13  # 3: approach velocity (m/s), base frame
+_F_MEM: Final = 16  # 3: last published point (obstacle memory)
+_F_MEM_T: Final = 19  # its receive time (s), -inf never
+_F_P_LINK: Final = 20  # 3: sensor origin in its link frame
+_F_A_LINK: Final = 23  # 3: beam in its link frame
+_NF: Final = 26
+# Columns of the per-sensor int8 table (0/1 in the flag columns, which are viewed as bool).
+_S_STATE: Final = 0  # POINT / FREE / UNKNOWN
+_S_UNKNOWN: Final = 1
+_S_KEPT: Final = 2  # in the cloud (fresh and publishable)
+_S_CODE: Final = 3  # the state the placed reading has while fresh, by its code alone
+_S_PUB: Final = 4  # publishable while fresh: a finite point above the floor, not on the robot
+_S_NOT_SELF: Final = 5  # the self filter kept the placed point
+_NS: Final = 6
+# Columns of the per-sensor int64 table.
+_I_FRAME: Final = 0  # pinocchio frame index of the sensor's link
+_I_MIN: Final = 1  # range limits in mm codes: POINT for min <= code <= max
+_I_MAX: Final = 2
+_I_CAND: Final = 3  # scratch: rows of the candidates of the last placement, in order
+_NI: Final = 4
+
+
+# -- the compiled kernels --------------------------------------------------------------------
+# Plain Python over preallocated arrays, compiled by numba (skind.jit); with NUMBA_DISABLE_JIT=1
+# they run as they are. Indices are never checked by numba: every array is sized in Localizer
+# and the inputs' lengths are checked here.
+
+
+@kernel
+def _place_rows(
+    raw: NDArray[np.uint16],
+    t_rx: FloatArray,
+    frames: FloatArray,
+    f: FloatArray,
+    s: Int8Array,
+    si: Int64Array,
+    cand_pts: FloatArray,
+    force: bool,
+    stream_max: int,
+    floor: float,
+    dt_max: float,
+    cap_c: FloatArray,
+    cap_u: FloatArray,
+    cap_h: FloatArray,
+    cap_r: FloatArray,
+    cap_margin: float,
+    cap_own: BoolArray,
+) -> tuple[int, int]:
+    """Place every new reading (every reading with ``force``) at the current link poses.
+
+    A row is new when its receive time or code differs from the placed one (a NaN time is
+    always new). Writes the row's pose, point, distance, code, publishable flag (before the
+    self filter) and approach velocity; the capsules ``cap_*`` (none: zero rows) are a self
+    filter evaluated here. Returns ``(rows placed, candidates)``: the candidates (placed,
+    publishable before a Python self filter) are listed in ``si[:, _I_CAND]`` with their
+    points in ``cand_pts``.
+    """
+    n = f.shape[0]
+    if raw.shape[0] != n or t_rx.shape[0] != n:
+        raise ValueError("raw_mm and t_rx must hold one entry per sensor")
+    m = 0
+    if force:
+        m = n
+    else:
+        for i in range(n):
+            if t_rx[i] != f[i, _F_T] or raw[i] != f[i, _F_RAW]:
+                m += 1
+    if m == 0:
+        return 0, 0
+    stream = m <= stream_max
+    nc = 0
+    for i in range(n):
+        if force:
+            c = int(f[i, _F_RAW])
+            t_new = f[i, _F_T]
+        else:
+            c = int(raw[i])
+            t_new = t_rx[i]
+            if t_new == f[i, _F_T] and c == f[i, _F_RAW]:
+                continue
+        k = si[i, _I_FRAME]
+        # R column-major, then the translation
+        r0 = frames[k, 0]
+        r3 = frames[k, 1]
+        r6 = frames[k, 2]
+        r1 = frames[k, 3]
+        r4 = frames[k, 4]
+        r7 = frames[k, 5]
+        r2 = frames[k, 6]
+        r5 = frames[k, 7]
+        r8 = frames[k, 8]
+        px = f[i, _F_P_LINK]
+        py = f[i, _F_P_LINK + 1]
+        pz = f[i, _F_P_LINK + 2]
+        ax = f[i, _F_A_LINK]
+        ay = f[i, _F_A_LINK + 1]
+        az = f[i, _F_A_LINK + 2]
+        ox = r0 * px + r1 * py + r2 * pz + frames[k, 9]
+        oy = r3 * px + r4 * py + r5 * pz + frames[k, 10]
+        oz = r6 * px + r7 * py + r8 * pz + frames[k, 11]
+        bx = r0 * ax + r1 * ay + r2 * az
+        by = r3 * ax + r4 * ay + r5 * az
+        bz = r6 * ax + r7 * ay + r8 * az
+        d = c * 0.001
+        qx = ox + d * bx
+        qy = oy + d * by
+        qz = oz + d * bz
+        lo = si[i, _I_MIN]
+        hi = si[i, _I_MAX]
+        if lo <= c <= hi:
+            code = POINT
+        elif c > hi and c != DIST_FAULT:
+            code = FREE
+        else:
+            code = UNKNOWN
+        ok = code == POINT and math.isfinite(qx + qy + qz) and qz >= floor
+        vr = 0.0
+        if stream:
+            dt = t_new - f[i, _F_T]
+            if ok and s[i, _S_PUB] != 0 and 0.0 < dt <= dt_max:
+                step = (
+                    (qx - f[i, _F_POINT]) * bx
+                    + (qy - f[i, _F_POINT + 1]) * by
+                    + (qz - f[i, _F_POINT + 2]) * bz
+                )
+                v = step / dt
+                if -VELOCITY_MAX < v < -VELOCITY_DEADBAND:
+                    vr = VELOCITY_ALPHA * v + (1.0 - VELOCITY_ALPHA) * f[i, _F_VR]
+            f[i, _F_VEL] = vr * bx
+            f[i, _F_VEL + 1] = vr * by
+            f[i, _F_VEL + 2] = vr * bz
+        else:  # a batch: no stream to difference
+            f[i, _F_VEL] = 0.0
+            f[i, _F_VEL + 1] = 0.0
+            f[i, _F_VEL + 2] = 0.0
+        f[i, _F_VR] = vr
+        f[i, _F_ORIGIN] = ox
+        f[i, _F_ORIGIN + 1] = oy
+        f[i, _F_ORIGIN + 2] = oz
+        f[i, _F_BEAM] = bx
+        f[i, _F_BEAM + 1] = by
+        f[i, _F_BEAM + 2] = bz
+        f[i, _F_POINT] = qx
+        f[i, _F_POINT + 1] = qy
+        f[i, _F_POINT + 2] = qz
+        f[i, _F_DIST] = d
+        f[i, _F_T] = t_new
+        f[i, _F_RAW] = c
+        s[i, _S_CODE] = code
+        s[i, _S_PUB] = 1 if ok else 0
+        s[i, _S_NOT_SELF] = 1
+        if ok:
+            si[nc, _I_CAND] = i
+            cand_pts[nc, 0] = qx
+            cand_pts[nc, 1] = qy
+            cand_pts[nc, 2] = qz
+            nc += 1
+    # the capsule self filter (BodyModel.points_inside with a margin) on the candidates
+    ncap = cap_h.shape[0]
+    if ncap:
+        nown = cap_own.shape[1]
+        for j in range(nc):
+            x = cand_pts[j, 0]
+            y = cand_pts[j, 1]
+            z = cand_pts[j, 2]
+            sensor = si[j, _I_CAND]
+            for k in range(ncap):
+                if k < nown and cap_own[sensor, k]:
+                    continue
+                ux = cap_u[k, 0]
+                uy = cap_u[k, 1]
+                uz = cap_u[k, 2]
+                dx = x - cap_c[k, 0]
+                dy = y - cap_c[k, 1]
+                dz = z - cap_c[k, 2]
+                h = cap_h[k]
+                zc = min(max(dx * ux + dy * uy + dz * uz, -h), h)
+                ex = dx - zc * ux
+                ey = dy - zc * uy
+                ez = dz - zc * uz
+                r = max(cap_r[k] + cap_margin, 0.0)
+                if ex * ex + ey * ey + ez * ez <= r * r:
+                    s[sensor, _S_PUB] = 0
+                    s[sensor, _S_NOT_SELF] = 0
+                    break
+    return m, nc
+
+
+@kernel
+def _apply_drops(drop: BoolArray, nc: int, s: Int8Array, si: Int64Array) -> None:
+    """Mark the candidates the self filter dropped (``drop[j]`` for candidate ``j``)."""
+    if drop.shape[0] != nc:
+        raise ValueError("the self filter must return one flag per point")
+    for j in range(nc):
+        if drop[j]:
+            i = si[j, _I_CAND]
+            s[i, _S_PUB] = 0
+            s[i, _S_NOT_SELF] = 0
+
+
+@kernel
+def _fill(
+    t_rx: FloatArray,
+    f: FloatArray,
+    s: Int8Array,
+    si: Int64Array,
+    nc: int,
+    now: float,
+    stale: float,
+    memory_s: float,
+    cloud_p: FloatArray,
+    cloud_v: FloatArray,
+    cloud_id: Int64Array,
+    capacity: int,
+) -> tuple[int, float, int, float]:
+    """Obstacle memory, states and the cloud; returns ``(cloud n, cloud t, unknown, nearest)``."""
+    n = f.shape[0]
+    cap = min(capacity, cloud_p.shape[0], cloud_v.shape[0], cloud_id.shape[0])
+    if memory_s > 0.0:
+        for j in range(nc):
+            i = si[j, _I_CAND]
+            if s[i, _S_PUB] != 0:
+                f[i, _F_MEM] = f[i, _F_POINT]
+                f[i, _F_MEM + 1] = f[i, _F_POINT + 1]
+                f[i, _F_MEM + 2] = f[i, _F_POINT + 2]
+                f[i, _F_MEM_T] = t_rx[i]
+    n_unknown = 0
+    nearest = math.inf
+    t = now
+    k = 0
+    for i in range(n):
+        fresh = now - t_rx[i] <= stale  # NaN is not fresh
+        state = s[i, _S_CODE] if fresh else UNKNOWN
+        s[i, _S_STATE] = state
+        if state == UNKNOWN:
+            s[i, _S_UNKNOWN] = 1
+            n_unknown += 1
+        else:
+            s[i, _S_UNKNOWN] = 0
+        if fresh and s[i, _S_PUB] != 0:
+            s[i, _S_KEPT] = 1
+            if f[i, _F_DIST] < nearest:
+                nearest = f[i, _F_DIST]
+            if k < cap:
+                cloud_p[k, 0] = f[i, _F_POINT]
+                cloud_p[k, 1] = f[i, _F_POINT + 1]
+                cloud_p[k, 2] = f[i, _F_POINT + 2]
+                cloud_v[k, 0] = f[i, _F_VEL]
+                cloud_v[k, 1] = f[i, _F_VEL + 1]
+                cloud_v[k, 2] = f[i, _F_VEL + 2]
+                cloud_id[k] = i
+                if k == 0 or t_rx[i] > t:
+                    t = t_rx[i]
+                k += 1
+        else:
+            s[i, _S_KEPT] = 0
+    if memory_s > 0.0:
+        since = now - memory_s
+        for i in range(n):
+            if k >= cap:
+                break
+            if f[i, _F_MEM_T] >= since and s[i, _S_KEPT] == 0:
+                cloud_p[k, 0] = f[i, _F_MEM]
+                cloud_p[k, 1] = f[i, _F_MEM + 1]
+                cloud_p[k, 2] = f[i, _F_MEM + 2]
+                cloud_v[k, 0] = 0.0
+                cloud_v[k, 1] = 0.0
+                cloud_v[k, 2] = 0.0
+                cloud_id[k] = i
+                k += 1
+    if k == 0:
+        nearest = math.inf
+    return k, t, n_unknown, nearest
+
+
+@kernel
+def _cycle(
+    raw: NDArray[np.uint16],
+    t_rx: FloatArray,
+    frames: FloatArray,
+    f: FloatArray,
+    s: Int8Array,
+    si: Int64Array,
+    cand_pts: FloatArray,
+    stream_max: int,
+    floor: float,
+    dt_max: float,
+    cap_c: FloatArray,
+    cap_u: FloatArray,
+    cap_h: FloatArray,
+    cap_r: FloatArray,
+    cap_margin: float,
+    cap_own: BoolArray,
+    py_filter: bool,
+    now: float,
+    stale: float,
+    memory_s: float,
+    cloud_p: FloatArray,
+    cloud_v: FloatArray,
+    cloud_id: Int64Array,
+    capacity: int,
+) -> tuple[int, int, int, float, int, float]:
+    """One update: placement, then (unless a Python self filter has candidates) the rest.
+
+    Returns ``(placed, candidates, cloud n, cloud t, unknown, nearest)``; cloud n is -1 when
+    the Python self filter must run on the candidates before :func:`_finish`.
+    """
+    placed, nc = _place_rows(
+        raw,
+        t_rx,
+        frames,
+        f,
+        s,
+        si,
+        cand_pts,
+        False,
+        stream_max,
+        floor,
+        dt_max,
+        cap_c,
+        cap_u,
+        cap_h,
+        cap_r,
+        cap_margin,
+        cap_own,
+    )
+    if py_filter and nc > 0:
+        return placed, nc, -1, 0.0, 0, 0.0
+    n, t, n_unknown, nearest = _fill(
+        t_rx, f, s, si, nc, now, stale, memory_s, cloud_p, cloud_v, cloud_id, capacity
+    )
+    return placed, nc, n, t, n_unknown, nearest
+
+
+@kernel
+def _finish(
+    drop: BoolArray,
+    t_rx: FloatArray,
+    f: FloatArray,
+    s: Int8Array,
+    si: Int64Array,
+    nc: int,
+    now: float,
+    stale: float,
+    memory_s: float,
+    cloud_p: FloatArray,
+    cloud_v: FloatArray,
+    cloud_id: Int64Array,
+    capacity: int,
+) -> tuple[int, float, int, float]:
+    """The rest of :func:`_cycle` once the Python self filter returned ``drop``."""
+    _apply_drops(drop, nc, s, si)
+    return _fill(t_rx, f, s, si, nc, now, stale, memory_s, cloud_p, cloud_v, cloud_id, capacity)
+
+
+_NO_CAPS_2D: Final = np.zeros((2, 6))[:, :3]  # zero capsules, laid out like BodyModel's views
+_NO_CAPS_1D: Final = np.zeros(0)
+_NO_OWN: Final = np.zeros((1, 0), dtype=np.bool_)  # no own-capsule exclusions
 
 
 class Localizer:
@@ -103,11 +487,14 @@ class Localizer:
         kin: the kinematics (its frames must include every link of the layout).
         self_filter: drops points on the robot's own body (e.g. ``BodyModel.points_inside`` with
             a margin, or :class:`SphereSelfFilter`); evaluated only on the points placed in a
-            cycle, with that cycle's kinematics; None keeps them.
+            cycle, with that cycle's kinematics; None keeps them. A
+            :class:`CapsuleSelfFilter` is evaluated inside the compiled cycle (same result,
+            no Python call).
         floor_z: drop points with z below this (m, base frame); default the layout's, None
             disables floor removal.
 
-    Attributes (valid after :meth:`update`, all preallocated, length n = sensors):
+    Attributes (valid after :meth:`update`, all preallocated, length n = sensors; they are
+    views of the localizer's per-sensor tables, written in place):
         state: ``int8 (n,)`` POINT / FREE / UNKNOWN.
         unknown_mask: ``bool (n,)`` state == UNKNOWN.
         n_unknown: count of unknown sensors.
@@ -124,6 +511,20 @@ class Localizer:
             (NaN before the first update).
         n_placed: sensors placed by the last :meth:`update`.
         nearest: smallest distance (m) over the kept points, ``inf`` when none.
+        velocities: ``(n, 3)`` approach velocity (m/s, base frame) of each stored point, along
+            its beam: the change of the world point between two consecutive readings of the
+            same sensor, projected on the beam (so the sensor's own motion cancels), smoothed,
+            approach only (receding is taken as 0: never loosen a constraint on noise); 0 for a
+            first reading, a jump, or a batch of more than 24 new readings in one update (the
+            first update, the end of a gap: no stream to difference).
+        memory_s: obstacle memory (s): a sensor's last published point stays in the cloud this
+            long after its reading, even once the sensor has turned away (it reads free) or
+            its data went stale: a target that left a beam's view because the arm moved is not
+            gone. 0 (the default) disables it. Remembered points carry no velocity.
+        mem_points: ``(n, 3)`` each sensor's last published point; ``mem_t`` ``(n,)`` its
+            receive time (s), ``-inf`` never.
+        velocity_dt_max: readings further apart than this (s) are not differenced (a gap, not
+            a stream); default 2.5 PROX periods.
 
     """
 
@@ -142,284 +543,200 @@ class Localizer:
         )
         self.self_filter = self_filter
         self.links = layout.links
-        self._fids = [kin.frame_id(link) for link in layout.links]
+        fids = [kin.frame_id(link) for link in layout.links]
         slot = {link: i for i, link in enumerate(layout.links)}
-        self._slot = np.array([slot[link] for link in layout.sensor_link], dtype=np.intp)
-        self._slot_list: list[int] = self._slot.tolist()
         M = layout.sensor_mount
         a_local = np.einsum("nij,nj->ni", M[:, :3, :3], layout.sensor_axis)
         a_local /= np.linalg.norm(a_local, axis=1, keepdims=True)
-        # Per sensor, origin and beam in its link frame as homogeneous rows 2i = [p, 1] and
-        # 2i+1 = [a, 0]: a run a..b-1 of sensors on one link j is placed by one small matmul,
-        # L[2a:2b] @ (⁰T_j[:3, :])ᵀ -> rows 2i = origin, 2i+1 = beam (base frame).
-        self._L = np.zeros((2 * n, 4))
-        self._L[0::2, :3] = M[:, :3, 3]
-        self._L[0::2, 3] = 1.0
-        self._L[1::2, :3] = a_local
-        self._OB = np.zeros((2 * n, 3))
-        self.origins = self._OB[0::2]
-        self.beams = self._OB[1::2]
-        # end (exclusive) of the block of consecutive sensors on the same link as sensor i
-        block_end = [n] * n
-        for i in range(n - 2, -1, -1):
-            same = self._slot_list[i + 1] == self._slot_list[i]
-            block_end[i] = block_end[i + 1] if same else i + 1
-        self._block_end = block_end
-        # range limits in the wire's mm codes: a POINT needs min_mm <= code <= max_mm (codes
-        # above 0xFFFD are FREE/FAULT, so max_mm is clipped there)
-        self._min_mm = np.clip(np.ceil(layout.min_range * 1000.0 - 1e-6), 0, 0xFFFD).astype(
-            np.uint16
-        )
-        self._max_mm = np.clip(np.floor(layout.max_range * 1000.0 + 1e-6), 0, 0xFFFD).astype(
-            np.uint16
-        )
-        # the code -> state-if-fresh table when every sensor has the same limits (the usual
-        # layout), else the state is classified per sensor with the limit arrays
-        self._lut: NDArray[np.int8] | None = None
-        if (
-            n
-            and np.all(self._min_mm == self._min_mm[0])
-            and np.all(self._max_mm == self._max_mm[0])
-        ):
-            lo, hi = int(self._min_mm[0]), int(self._max_mm[0])
-            lut = np.full(_N_CODES, FREE, dtype=np.int8)
-            lut[:lo] = UNKNOWN
-            lut[lo : hi + 1] = POINT
-            lut[DIST_FAULT] = UNKNOWN
-            self._lut = lut
-        self.points = np.zeros((n, 3))
-        self.distances = np.zeros(n)
-        self._d_col = self.distances[:, None]
-        self._p_z = self.points[:, 2]
-        self.state = np.full(n, UNKNOWN, dtype=np.int8)
-        self.unknown_mask = np.ones(n, dtype=bool)
-        self.kept = np.zeros(n, dtype=bool)
+        # the per-sensor tables the kernels work on (see the _F_/_S_/_I_ columns)
+        f = np.zeros((n, _NF))
+        f[:, _F_T] = np.nan
+        f[:, _F_RAW] = 0.0
+        f[:, _F_MEM_T] = -np.inf
+        f[:, _F_P_LINK : _F_P_LINK + 3] = M[:, :3, 3]
+        f[:, _F_A_LINK : _F_A_LINK + 3] = a_local
+        s = np.zeros((n, _NS), dtype=np.int8)
+        s[:, _S_STATE] = UNKNOWN
+        s[:, _S_UNKNOWN] = 1
+        s[:, _S_CODE] = UNKNOWN
+        s[:, _S_NOT_SELF] = 1
+        si = np.zeros((n, _NI), dtype=np.int64)
+        si[:, _I_FRAME] = [fids[slot[link]] for link in layout.sensor_link]
+        # range limits in the wire's mm codes: a POINT needs min <= code <= max (codes above
+        # 0xFFFD are FREE/FAULT, so max is clipped there); between max and 0xFFFE a code is
+        # FREE, below min UNKNOWN (min <= max + 1 always: min_range < max_range is validated)
+        si[:, _I_MIN] = np.clip(np.ceil(layout.min_range * 1000.0 - 1e-6), 0, 0xFFFD)
+        si[:, _I_MAX] = np.clip(np.floor(layout.max_range * 1000.0 + 1e-6), 0, 0xFFFD)
+        self._f, self._s, self._si = f, s, si
+        self._cand_pts = np.zeros((n, 3))
+        self.origins: FloatArray = f[:, _F_ORIGIN : _F_ORIGIN + 3]
+        self.beams: FloatArray = f[:, _F_BEAM : _F_BEAM + 3]
+        self.points: FloatArray = f[:, _F_POINT : _F_POINT + 3]
+        self.distances: FloatArray = f[:, _F_DIST]
+        self.t_placed: FloatArray = f[:, _F_T]
+        self.velocities: FloatArray = f[:, _F_VEL : _F_VEL + 3]
+        self.mem_points: FloatArray = f[:, _F_MEM : _F_MEM + 3]
+        self.mem_t: FloatArray = f[:, _F_MEM_T]
+        self.state: Int8Array = s[:, _S_STATE]
+        self.unknown_mask: BoolArray = s[:, _S_UNKNOWN].view(np.bool_)
+        self.kept: BoolArray = s[:, _S_KEPT].view(np.bool_)
         self.n_unknown = n
-        self._n_kept = 0
-        self.t_placed = np.full(n, np.nan)
         self.n_placed = 0
-        self._raw_placed = np.zeros(n, dtype=np.uint16)
-        self._code = np.full(n, UNKNOWN, dtype=np.int8)  # the state if fresh, by code alone
-        self._not_self = np.ones(n, dtype=bool)
-        self._pub = np.zeros(n, dtype=bool)  # the point is publishable while fresh
-        self._age = np.zeros(n)
-        self._fresh = np.zeros(n, dtype=bool)
-        self._changed = np.zeros(n, dtype=bool)
-        self._tmp = np.zeros(n, dtype=bool)
-        self._all = np.arange(n, dtype=np.intp)
-        # the scalar path (few new readings): plain floats and flat memoryviews, whose item
-        # stores cost tens of ns, where every numpy call costs microseconds once the rest of
-        # the cycle (QP, pinocchio, bullet) has evicted numpy's code from the caches
-        self._p_list: list[tuple[float, float, float]] = [
-            (float(x), float(y), float(z)) for x, y, z in M[:, :3, 3]
-        ]
-        self._a_list: list[tuple[float, float, float]] = [
-            (float(x), float(y), float(z)) for x, y, z in a_local
-        ]
-        self._lut_list: list[int] | None = None if self._lut is None else self._lut.tolist()
-        self._lim_list: list[tuple[int, int]] = list(
-            zip(self._min_mm.tolist(), self._max_mm.tolist(), strict=True)
-        )
-        self._mv_ob = self._OB.reshape(-1).data  # (views of the same, C-contiguous buffers)
-        self._mv_pts = self.points.reshape(-1).data
-        self._mv_d = self.distances.data
-        self._mv_code = self._code.data
-        self._mv_pub = self._pub.data
-        self._mv_ns = self._not_self.data
-        #: approach velocity (m/s, base frame) of each stored point, along its beam: the change
-        #: of the world point between two consecutive readings of the same sensor, projected on
-        #: the beam (so the sensor's own motion cancels), smoothed, approach only (receding is
-        #: taken as 0: never loosen a constraint on noise); 0 for a first reading or a jump.
-        self.velocities = np.zeros((n, 3))
-        self._vr: list[float] = [0.0] * n
-        self._mv_vel = self.velocities.reshape(-1).data
-        #: obstacle memory (s): a sensor's last published point stays in the cloud this long
-        #: after its reading, even once the sensor has turned away (it reads free) or its data
-        #: went stale: a target that left a beam's view because the arm moved is not gone.
-        #: 0 disables it. Remembered points carry no velocity.
+        self._n_kept = 0
+        self._nearest = math.inf
         self.memory_s = 0.0
-        self.mem_points = np.zeros((n, 3))
-        self.mem_t = np.full(n, -np.inf)
-        self._mem_mask = np.zeros(n, dtype=bool)
-        #: readings further apart than this (s) are not differenced (a gap, not a stream)
         self.velocity_dt_max = 2.5 / max(layout.rates.prox_rate_hz, 1e-9)
+        self._max_frame = max(fids, default=-1)
+        self._data: Any = None
+        self._frames = np.zeros((0, _SE3_DOUBLES))
+        self._copy_frames = False
+        self._bind(kin)
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run every kernel once on scratch copies of the tables, leaving the state alone.
+
+        That compiles them, or loads them from numba's on-disk cache, so that no control cycle
+        ever waits for numba.
+        """
+        n = self.n_sensors
+        f, s, si, cand = self._f.copy(), self._s.copy(), self._si.copy(), self._cand_pts.copy()
+        raw, t = np.zeros(n, dtype=np.uint16), np.zeros(n)
+        pts, vel, ids = np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1, dtype=np.int64)
+        no_drop = np.zeros(0, dtype=np.bool_)
+        c, u, h, r, margin, own, _ = self._caps()
+        fr = self._frames
+        _place_rows(raw, t, fr, f, s, si, cand, True, 0, 0.0, 1.0, c, u, h, r, margin, own)
+        _apply_drops(no_drop, 0, s, si)
+        _cycle(
+            raw,
+            t,
+            fr,
+            f,
+            s,
+            si,
+            cand,
+            0,
+            0.0,
+            1.0,
+            c,
+            u,
+            h,
+            r,
+            margin,
+            own,
+            True,
+            0.0,
+            1.0,
+            1.0,
+            pts,
+            vel,
+            ids,
+            1,
+        )
+        _finish(no_drop, t, f, s, si, 0, 0.0, 1.0, 1.0, pts, vel, ids, 1)
+
+    # -- the link transforms -----------------------------------------------------------------
+    def _bind(self, kin: Kinematics, zero_copy: bool = True) -> None:
+        """Attach to ``kin.data``: a live ``(n_frames, 12)`` view of its frame placements.
+
+        pinocchio keeps ``data.oMf`` as one contiguous vector of SE3 (a column-major rotation,
+        then the translation: 12 doubles each); when the element addresses confirm that
+        layout the kernel reads the placements through one strided view, with no copy per
+        cycle. Otherwise (or without ``zero_copy``) the used frames are copied into a
+        buffer of the same layout at every update.
+        """
+        data = kin.data
+        oMf = data.oMf
+        nf = len(oMf)
+        if self._max_frame >= nf:
+            raise ValueError(f"the kinematics has {nf} frames, the skin needs {self._max_frame}")
+        rots = [oMf[k].rotation for k in range(nf)]
+        poss = [oMf[k].translation for k in range(nf)]
+        base = int(rots[0].__array_interface__["data"][0]) if nf else 0
+        step = _SE3_DOUBLES * 8
+        contiguous = nf > 0 and all(
+            int(r.__array_interface__["data"][0]) == base + step * k
+            and int(p.__array_interface__["data"][0]) == base + step * k + 72
+            and r.flags.f_contiguous
+            and r.dtype == np.float64
+            for k, (r, p) in enumerate(zip(rots, poss, strict=True))
+        )
+        self._data = data  # keeps the placements alive as long as the view
+        if zero_copy and contiguous:
+            self._frames = as_strided(rots[0], shape=(nf, _SE3_DOUBLES), strides=(step, 8))
+            self._copy_frames = False
+        else:
+            self._frames = np.zeros((nf, _SE3_DOUBLES))
+            self._copy_frames = True
+        self._used_frames = sorted({int(k) for k in self._si[:, _I_FRAME]})
+
+    def _sync_frames(self, kin: Kinematics) -> None:
+        """Rebind to a new ``kin.data``, or copy the used placements (the fallback)."""
+        if kin.data is not self._data:
+            self._bind(kin, zero_copy=not self._copy_frames)
+        if self._copy_frames:
+            oMf = kin.data.oMf
+            fr = self._frames
+            for k in self._used_frames:
+                pose = oMf[k]
+                fr[k, :9] = np.asarray(pose.rotation).ravel(order="F")
+                fr[k, 9:] = pose.translation
+
+    def _caps(
+        self,
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, float, BoolArray, bool]:
+        """The kernel's self-filter arguments: capsules, margin, own mask, call Python?"""
+        sf = self.self_filter
+        if isinstance(sf, CapsuleSelfFilter):
+            b = sf.body
+            own = _NO_OWN if sf.own is None else sf.own
+            return b.center, b.axis, b.half_length, b.radius, sf.margin, own, False
+        return (
+            _NO_CAPS_2D,
+            _NO_CAPS_2D,
+            _NO_CAPS_1D,
+            _NO_CAPS_1D,
+            0.0,
+            _NO_OWN,
+            sf is not None,
+        )
 
     # -- placement ---------------------------------------------------------------------------
-    def _runs(self, idx: list[int]) -> list[tuple[int, int]]:
-        """Split sorted sensor indices into maximal runs of consecutive sensors on one link."""
-        runs: list[tuple[int, int]] = []
-        end = self._block_end
-        j, m = 0, len(idx)
-        while j < m:
-            a = idx[j]
-            b = a + 1
-            j += 1
-            stop = end[a]
-            while j < m and idx[j] == b and b < stop:
-                b += 1
-                j += 1
-            runs.append((a, b))
-        return runs
-
     def update_poses(self, kin: Kinematics) -> None:
         """Place every sensor, and re-place its current reading, at the current kinematics.
 
         Not part of the cycle (which places only new readings): for tests and tools that want
         every sensor's pose now. Points move to the current pose, as if every current reading
-        had just been measured.
+        had just been measured (with zero velocity); states and the cloud are left as they
+        are until the next :meth:`update`.
         """
-        self._place(kin, self._all, self._raw_placed, self.t_placed)
-
-    def _place(
-        self,
-        kin: Kinematics,
-        idx: NDArray[np.intp],
-        raw_mm: NDArray[np.uint16],
-        t_rx: FloatArray,
-    ) -> None:
-        """Place the readings of sensors ``idx`` (sorted, non-empty) at the current pose.
-
-        Poses are placed run by run; the cheap per-row quantities (distance, point, state by
-        code, publishable) are then recomputed for every row in a few whole-array operations
-        (at 162 rows numpy's per-call cost, not the row count, is what costs): for the rows
-        that were not placed they are pure functions of what is already stored for them (their
-        own measurement-time pose and code), so they come out unchanged. The self filter sees
-        only the rows of ``idx``.
-        """
-        oMf = kin.data.oMf
-        L, OB, fids, slots = self._L, self._OB, self._fids, self._slot_list
-        il = idx.tolist()
-        for a, b in self._runs(il):
-            h = oMf[fids[slots[a]]].homogeneous
-            np.matmul(L[2 * a : 2 * b], h[:3].T, out=OB[2 * a : 2 * b])
-        np.copyto(self._raw_placed, raw_mm)  # every row whose code changed is in idx
-        np.copyto(self.t_placed, t_rx)
-        self.velocities[idx] = 0.0  # a batch (first update, a gap): no stream to difference
-        for i in idx.tolist():
-            self._vr[i] = 0.0
-        raw = self._raw_placed
-        np.multiply(raw, 0.001, out=self.distances)
-        p = np.multiply(self.beams, self._d_col, out=self.points)
-        p += self.origins
-        # the state each reading has while fresh, by its code alone
-        code = self._code
-        if self._lut is not None:
-            np.take(self._lut, raw, out=code)
-        else:
-            point = np.greater_equal(raw, self._min_mm)
-            point &= np.less_equal(raw, self._max_mm)
-            free = np.greater(raw, self._max_mm)
-            free &= raw != DIST_FAULT
-            code.fill(UNKNOWN)
-            code[free] = FREE
-            code[point] = POINT
-        # publishable while fresh: a point, finite, above the floor, not on the robot when
-        # it was measured
-        pub = np.equal(code, POINT, out=self._pub)
-        if not math.isfinite(float(p.sum())):  # a NaN pose (now or for an older reading)
-            pub &= np.isfinite(p).all(axis=1)
-        if self.floor_z is not None:
-            np.greater_equal(self._p_z, self.floor_z, out=pub, where=pub)
-        if self.self_filter is not None:
-            ns = self._not_self
-            ns[idx] = True
-            cand = idx[pub[idx]]
-            if cand.size:
-                drop = np.asarray(self.self_filter(p[cand]), dtype=bool)
-                if drop.any():
-                    ns[cand[drop]] = False
-            pub &= ns
-
-    def _place_few(
-        self,
-        kin: Kinematics,
-        idx: NDArray[np.intp],
-        raw_mm: NDArray[np.uint16],
-        t_rx: FloatArray,
-    ) -> None:
-        """:meth:`_place` for a few readings, row by row in plain floats (same results).
-
-        ``origin = R p + t``, ``beam = R a``, ``point = origin + d beam`` with the link's
-        transform read once per run; rows are written through flat memoryviews.
-        """
-        oMf = kin.data.oMf
-        fids, slots = self._fids, self._slot_list
-        pl, al, lut, lim = self._p_list, self._a_list, self._lut_list, self._lim_list
-        mob, mpt, md = self._mv_ob, self._mv_pts, self._mv_d
-        mcode, mpub, mns = self._mv_code, self._mv_pub, self._mv_ns
-        floor = -math.inf if self.floor_z is None else self.floor_z
-        isfinite = math.isfinite
-        il = idx.tolist()
-        raws = raw_mm.tolist()
-        t_old = self.t_placed.tolist()
-        t_new = t_rx.tolist()
-        vr_list, mvel = self._vr, self._mv_vel
-        dt_max = self.velocity_dt_max
-        cand: list[int] = []
-        for a, b in self._runs(il):
-            (r0, r1, r2, t0), (r3, r4, r5, t1), (r6, r7, r8, t2), _ = oMf[
-                fids[slots[a]]
-            ].homogeneous.tolist()
-            for i in range(a, b):
-                c = raws[i]
-                px, py, pz = pl[i]
-                ax, ay, az = al[i]
-                ox = r0 * px + r1 * py + r2 * pz + t0
-                oy = r3 * px + r4 * py + r5 * pz + t1
-                oz = r6 * px + r7 * py + r8 * pz + t2
-                bx = r0 * ax + r1 * ay + r2 * az
-                by = r3 * ax + r4 * ay + r5 * az
-                bz = r6 * ax + r7 * ay + r8 * az
-                d = c * 0.001
-                qx = ox + d * bx
-                qy = oy + d * by
-                qz = oz + d * bz
-                k = 6 * i
-                mob[k] = ox
-                mob[k + 1] = oy
-                mob[k + 2] = oz
-                mob[k + 3] = bx
-                mob[k + 4] = by
-                mob[k + 5] = bz
-                k = 3 * i
-                md[i] = d
-                if lut is not None:
-                    code = lut[c]
-                else:
-                    lo, hi = lim[i]
-                    code = (
-                        POINT
-                        if lo <= c <= hi
-                        else (FREE if c > hi and c != DIST_FAULT else UNKNOWN)
-                    )
-                mcode[i] = code
-                ok = code == POINT and isfinite(qx + qy + qz) and qz >= floor
-                vr = 0.0
-                dt = t_new[i] - t_old[i]
-                if ok and mpub[i] and 0.0 < dt <= dt_max:
-                    step = (qx - mpt[k]) * bx + (qy - mpt[k + 1]) * by + (qz - mpt[k + 2]) * bz
-                    v = step / dt
-                    if -VELOCITY_MAX < v < -VELOCITY_DEADBAND:
-                        vr = VELOCITY_ALPHA * v + (1.0 - VELOCITY_ALPHA) * vr_list[i]
-                vr_list[i] = vr
-                mpt[k] = qx
-                mpt[k + 1] = qy
-                mpt[k + 2] = qz
-                mvel[k] = vr * bx
-                mvel[k + 1] = vr * by
-                mvel[k + 2] = vr * bz
-                mpub[i] = ok
-                mns[i] = True
-                if ok:
-                    cand.append(i)
-        np.copyto(self._raw_placed, raw_mm)  # every row whose code changed is in idx
-        np.copyto(self.t_placed, t_rx)
-        if cand and self.self_filter is not None:
-            drop = np.asarray(self.self_filter(self.points[cand]), dtype=bool)
-            for i, out in zip(cand, drop.tolist(), strict=True):
-                if out:
-                    mns[i] = False
-                    mpub[i] = False
+        if kin.data is not self._data or self._copy_frames:
+            self._sync_frames(kin)
+        c, u, h, r, margin, own, py = self._caps()
+        floor = -math.inf if self.floor_z is None else float(self.floor_z)
+        _, nc = _place_rows(
+            np.zeros(self.n_sensors, dtype=np.uint16),
+            self.t_placed.copy(),
+            self._frames,
+            self._f,
+            self._s,
+            self._si,
+            self._cand_pts,
+            True,
+            _SCALAR_MAX,
+            floor,
+            float(self.velocity_dt_max),
+            c,
+            u,
+            h,
+            r,
+            margin,
+            own,
+        )
+        if py and nc and self.self_filter is not None:
+            drop = np.ascontiguousarray(self.self_filter(self._cand_pts[:nc]), dtype=np.bool_)
+            _apply_drops(drop, nc, self._s, self._si)
 
     # -- the cycle ---------------------------------------------------------------------------
     def update(
@@ -445,65 +762,126 @@ class Localizer:
                 ``t`` = newest receive time among its points, else ``now``).
 
         """
-        ch = np.not_equal(t_rx, self.t_placed, out=self._changed)
-        ch |= np.not_equal(raw_mm, self._raw_placed, out=self._tmp)
-        idx = ch.nonzero()[0]
-        self.n_placed = int(idx.size)
-        if idx.size:
-            if idx.size <= _SCALAR_MAX:
-                self._place_few(kin, idx, raw_mm, t_rx)
-            else:
-                self._place(kin, idx, raw_mm, t_rx)
-        if idx.size and self.memory_s > 0.0:
-            pub_idx = idx[self._pub[idx]]
-            if pub_idx.size:
-                self.mem_points[pub_idx] = self.points[pub_idx]
-                self.mem_t[pub_idx] = t_rx[pub_idx]
-        # States, every row every cycle: fresh (age within stale_after; NaN is not), then the
-        # reading's own state. (Re-evaluating only the placed rows plus the expiring ones was
-        # measured slower: numpy's per-call cost dominates at 162 rows, not the row count.)
-        np.subtract(now, t_rx, out=self._age)
-        fresh = np.less_equal(self._age, self.stale_after, out=self._fresh)
-        state = self.state
-        state.fill(UNKNOWN)
-        np.copyto(state, self._code, where=fresh)
-        np.equal(state, UNKNOWN, out=self.unknown_mask)
-        self.n_unknown = int(np.count_nonzero(self.unknown_mask))
-        # the cloud: the stored points of the fresh, publishable readings
-        kept = np.logical_and(fresh, self._pub, out=self.kept)
-        kidx = kept.nonzero()[0]
-        n = min(kidx.size, cloud.capacity)
-        if n < kidx.size:
-            kidx = kidx[:n]
-        np.take(self.points, kidx, axis=0, out=cloud.points[:n])
-        np.take(self.velocities, kidx, axis=0, out=cloud.velocities[:n])
-        cloud.sensor_ids[:n] = kidx
-        if self.memory_s > 0.0:
-            mem = np.greater_equal(self.mem_t, now - self.memory_s, out=self._mem_mask)
-            mem &= ~kept
-            midx = mem.nonzero()[0]
-            m = min(midx.size, cloud.capacity - n)
-            if m > 0:
-                midx = midx[:m]
-                np.take(self.mem_points, midx, axis=0, out=cloud.points[n : n + m])
-                cloud.velocities[n : n + m] = 0.0
-                cloud.sensor_ids[n : n + m] = midx
-                n += m
-        cloud.n = n
-        cloud.t = float(t_rx[kidx].max()) if kidx.size else float(now)
+        if kin.data is not self._data or self._copy_frames:
+            self._sync_frames(kin)
+        sf = self.self_filter
+        c, u, h, r, margin, own, py = self._caps()
+        fz = self.floor_z
+        f, s, si = self._f, self._s, self._si
+        # floats, whatever the caller set: another argument type would compile the kernel anew
+        now = float(now)
+        stale = float(self.stale_after)
+        memory_s = float(self.memory_s)
+        placed, nc, n, t, n_unknown, nearest = _cycle(
+            raw_mm,
+            t_rx,
+            self._frames,
+            f,
+            s,
+            si,
+            self._cand_pts,
+            _SCALAR_MAX,
+            -math.inf if fz is None else float(fz),
+            float(self.velocity_dt_max),
+            c,
+            u,
+            h,
+            r,
+            margin,
+            own,
+            py,
+            now,
+            stale,
+            memory_s,
+            cloud.points,
+            cloud.velocities,
+            cloud.sensor_ids,
+            cloud.capacity,
+        )
+        if n < 0 and sf is not None:  # the Python self filter, on the candidates only
+            drop = np.ascontiguousarray(sf(self._cand_pts[:nc]), dtype=np.bool_)
+            n, t, n_unknown, nearest = _finish(
+                drop,
+                t_rx,
+                f,
+                s,
+                si,
+                nc,
+                now,
+                stale,
+                memory_s,
+                cloud.points,
+                cloud.velocities,
+                cloud.sensor_ids,
+                cloud.capacity,
+            )
+        self.n_placed = placed
+        self.n_unknown = n_unknown
         self._n_kept = n
+        self._nearest = nearest
+        cloud.n = n
+        cloud.t = t
 
     @property
     def nearest(self) -> float:
-        """Smallest reading distance (m) over the points in the cloud, ``inf`` when none."""
-        if not self._n_kept:
-            return float("inf")
-        return float(self.distances[self.kept].min())
+        """Smallest reading distance (m) over the sensors in the cloud, ``inf`` when none."""
+        return self._nearest
 
     def unknown_count_for(self, sensors: Sequence[int] | NDArray[np.integer] | range) -> int:
         """How many of the given global sensor indices are unknown."""
         sel = np.asarray(list(sensors) if isinstance(sensors, range) else sensors, dtype=np.intp)
         return int(np.count_nonzero(self.unknown_mask[sel]))
+
+
+class CapsuleSelfFilter:
+    """Self filter of a :class:`~skind.control.body.BodyModel`'s capsules grown by ``margin``.
+
+    Calling it is ``body.points_inside(points, margin)``. A :class:`Localizer` given one
+    evaluates the same test inside its compiled cycle, on the capsules' current ``center``,
+    ``axis``, ``half_length`` and ``radius`` (so ``body.update`` must have run for the cycle,
+    as for the call), without a Python call per cycle; the result is the same up to rounding
+    for points on a capsule's surface (within about 1e-15 m).
+
+    With ``own`` (:func:`skind.self_filter.own_capsules`), a reading of sensor i is not tested
+    against the capsules k with ``own[i, k]``: the capsules of its own link that contain it.
+    A beam leaves its own link's convex hull and never meets that link again, so a point
+    inside such a capsule is an obstacle closer than the control geometry, not the robot.
+    Only the localizer's compiled cycle knows each point's sensor; a plain call tests every
+    capsule (use :meth:`drops` for the per-sensor test).
+
+    Args:
+        body: the body model (updated every cycle before the localizer).
+        margin: added to every capsule radius (m).
+        own: ``(n_sensors, n_capsules)`` capsules each sensor ignores; None: none.
+
+    """
+
+    def __init__(self, body: BodyModel, margin: float = 0.0, own: BoolArray | None = None) -> None:
+        self.body = body
+        self.margin = float(margin)
+        if own is not None and (own.ndim != 2 or own.shape[1] != body.n):
+            raise ValueError(f"own must be (n_sensors, {body.n}), got {own.shape}")
+        self.own: BoolArray | None = (
+            None if own is None else np.ascontiguousarray(own, dtype=np.bool_)
+        )
+
+    def __call__(self, points: FloatArray) -> BoolArray:
+        """Return True for the points within ``margin`` of some capsule."""
+        return self.body.points_inside(points, self.margin)
+
+    def drops(self, points: FloatArray, sensors: NDArray[np.intp]) -> BoolArray:
+        """The localizer's test: True for points within ``margin`` of a non-own capsule.
+
+        ``sensors`` are the global indices of the sensors that measured ``points``.
+        """
+        if len(points) == 0:
+            return np.zeros(0, dtype=bool)
+        d = self.body.distances(points)  # (n_capsules, N), to the surfaces
+        inside = d <= self.margin
+        if self.own is not None:
+            inside &= ~self.own[np.asarray(sensors, dtype=np.intp)].T
+        out: BoolArray = np.asarray(inside.any(axis=0), dtype=bool)
+        return out
 
 
 class SphereSelfFilter:

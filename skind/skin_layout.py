@@ -267,29 +267,42 @@ def _ring(
     )
 
 
-#: 141 sensors in 13 rings on links 1..7 (thesis §3.2.2: rings in cylindrical coordinates), plus
-#: 17 on the hand and 4 on top of the wrist (DEFAULT_UNITS): 162 in all, as in the seed's
+#: 120 sensors in 13 rings on links 1..7 (thesis §3.2.2: rings in cylindrical coordinates), plus
+#: 42 on explicit units (DEFAULT_UNITS: hand, wrist, elbow): 162 in all, as in the seed's
 #: simulation. Each ring's centre offset (x0, y0) and radius r were fitted so that every sensor
 #: sits 4-22 mm outside its link's pybullet collision hull along its beam, and the arcs leave out
 #: the directions in which a sensor would see the arm's own body in the ready pose ``q_home``;
-#: tests/skin/test_layout.py re-checks both by ray casting. 12-sensor rings are two units of 6,
-#: the others one unit each: 28 units, 57 PROX banks, 2,850 PROX frames/s. Bus ``skin0`` carries
-#: links 1-3 and the wrist top (11 units, 64 sensors, 15.7 % load), ``skin1`` links 4-7 and the
-#: hand (17 units, 98 sensors, 25.0 %), both under 70 % even with every unit streaming IMU
-#: frames for calibration (44 % and 69 %).
+#: tests/skin/test_layout.py re-checks both by ray casting. The sensor counts per link follow a
+#: coverage analysis (a 6 cm sphere 8-15 cm from each capsule, in all directions, in six poses):
+#: the base links, which move little, have fewer sensors than the elbow, wrist and hand. 26
+#: units, 60 PROX banks, 3,000 PROX frames/s. Bus ``skin0`` carries links 1-3, the wrist's top,
+#: front and side and the elbow's faces (11 units, 65 sensors, 17.0 % load), ``skin1`` links 4-7
+#: and the hand (15 units, 97 sensors, 25.4 %), both under 70 % even with every unit streaming
+#: IMU frames for calibration (46 % and 64 %).
 DEFAULT_RINGS: tuple[RingSpec, ...] = (
-    _ring(1, "skin0", 12, z=-0.130, r=0.076, arc_deg=(0, 360), y0=-0.010),
-    _ring(2, "skin0", 12, z=0.170, r=0.066, arc_deg=(30, 345), y0=0.005, frame_rpy=_ALONG_MINUS_Y),
+    _ring(1, "skin0", 6, z=-0.130, r=0.076, arc_deg=(0, 360), y0=-0.010, per_unit=6),
     _ring(
         2,
         "skin0",
-        12,
+        8,
+        z=0.170,
+        r=0.066,
+        arc_deg=(30, 345),
+        y0=0.005,
+        frame_rpy=_ALONG_MINUS_Y,
+        per_unit=8,
+    ),
+    _ring(
+        2,
+        "skin0",
+        10,
         z=0.120,
         r=0.076,
         arc_deg=(30, 345),
         x0=0.005,
         y0=0.015,
         frame_rpy=_ALONG_MINUS_Y,
+        per_unit=10,
     ),
     _ring(3, "skin0", 12, z=-0.100, r=0.072, arc_deg=(25, 335), x0=0.010, y0=0.005),
     _ring(3, "skin0", 12, z=-0.060, r=0.060, arc_deg=(100, 320)),
@@ -316,9 +329,9 @@ DEFAULT_RINGS: tuple[RingSpec, ...] = (
         per_unit=9,
     ),
     _ring(4, "skin1", 9, z=0.030, r=0.068, arc_deg=(200, 320), y0=0.005, per_unit=9),
-    _ring(5, "skin1", 12, z=-0.230, r=0.070, arc_deg=(25, 330), y0=0.010),
-    _ring(5, "skin1", 12, z=-0.170, r=0.076, arc_deg=(25, 330), y0=0.025),
-    _ring(5, "skin1", 12, z=-0.100, r=0.076, arc_deg=(0, 360), y0=0.040),
+    _ring(5, "skin1", 7, z=-0.230, r=0.070, arc_deg=(25, 330), y0=0.010, per_unit=7),
+    _ring(5, "skin1", 10, z=-0.170, r=0.076, arc_deg=(25, 330), y0=0.025, per_unit=10),
+    _ring(5, "skin1", 10, z=-0.100, r=0.076, arc_deg=(0, 360), y0=0.040, per_unit=10),
     _ring(6, "skin1", 3, z=0.000, r=0.092, arc_deg=(90, 165), x0=0.030, y0=-0.025),
     # below the hand, whose hull reaches down to z = 0.081 m in link 7's frame
     _ring(7, "skin1", 12, z=0.066, r=0.056, arc_deg=(160, 375), x0=0.005, y0=-0.005),
@@ -336,12 +349,14 @@ def _hand_unit(uid: int, sensors: tuple[SensorMount, ...]) -> UnitConfig:
     )
 
 
-#: 12 sensors on the hand (panda_hand frame: x across the palm, y along the finger travel, z
+#: 25 sensors on the hand (panda_hand frame: x across the palm, y along the finger travel, z
 #: towards the fingertips): 3 looking forward (+x), 2 backward-sideways (-x, yawed 45° and
-#: tilted 40° towards the fingertips, so that the wrist and the robot's base stay out of view)
-#: and one towards the fingertips tilted back, one out of each end of the hand (+-y), and 4
-#: towards the fingertips (+z) just outside the fingers' travel. Without them the hand and the
-#: space in front of the fingertips, where most contacts happen, would be blind.
+#: tilted 40° towards the fingertips, so that the wrist and the robot's base stay out of view),
+#: one towards the fingertips tilted back, 2 from the back of the hand towards the fingertips,
+#: one out of each end of the hand (+-y), 4 towards the fingertips (+z) just outside the
+#: fingers' travel, 5 forward-down from the front edge, 4 out of the corners and 2 low at the
+#: ends beside the fingers. Without them the hand and the space around the fingertips, where
+#: most contacts happen, would be blind.
 _BACK_TILT = math.radians(40.0)
 
 DEFAULT_UNITS: tuple[UnitConfig, ...] = (
@@ -364,6 +379,9 @@ DEFAULT_UNITS: tuple[UnitConfig, ...] = (
                 for s in (-1.0, 1.0)
             ),
             SensorMount(xyz=(-0.030, 0.0, 0.072), rpy=(0.0, -math.radians(20.0), 0.0)),
+            # the back of the hand, tilted 45 deg towards the fingertips and 17 deg out
+            SensorMount(xyz=(-0.0248, 0.0374, 0.0648), rpy=(0.0, 0.8069, 2.8501)),
+            SensorMount(xyz=(-0.0248, -0.0375, 0.0648), rpy=(0.0, 0.8069, -2.8501)),
             SensorMount(xyz=(0.0, 0.106, 0.035), rpy=(-_H, 0.0, 0.0)),
         ),
     ),
@@ -378,15 +396,74 @@ DEFAULT_UNITS: tuple[UnitConfig, ...] = (
             for y in (-0.08, -0.04, 0.0, 0.04, 0.08)
         ),
     ),
-    # on top of the wrist (link 6's +y is up in the ready pose), looking away from it
+    # on top of the wrist (link 6's +y is up in the ready pose): a 2 x 2 fan tilted +-24 deg
     UnitConfig(
         id=104,
         bus="skin0",
         link="panda_link6",
         mount=PoseMount(xyz=(0.0, 0.0, 0.0)),
-        sensors=tuple(
-            SensorMount(xyz=(x, top + 0.006, 0.0), rpy=(-_H, 0.0, 0.0))
-            for x, top in ((0.02, 0.065), (0.05, 0.079), (0.08, 0.081), (0.11, 0.073))
+        sensors=(
+            SensorMount(xyz=(0.030, 0.0706, 0.0318), rpy=(0.0, 1.1479, _H)),
+            SensorMount(xyz=(0.030, 0.0667, -0.030), rpy=(0.0, 1.9937, _H)),
+            SensorMount(xyz=(0.090, 0.0816, 0.0367), rpy=(0.0, 1.1479, _H)),
+            SensorMount(xyz=(0.090, 0.0815, -0.0367), rpy=(0.0, 1.9937, _H)),
+        ),
+    ),
+    # the hand's four corners, looking out diagonally (between the forward, backward and end
+    # sensors, where a crossing obstacle meets a yawed hand)
+    _hand_unit(
+        105,
+        (
+            *(
+                SensorMount(xyz=(sx * 0.028, sy * 0.098, 0.030), rpy=(0.0, _H, math.atan2(sy, sx)))
+                for sx, sy in ((1.0, 1.0), (-1.0, 1.0), (1.0, -1.0), (-1.0, -1.0))
+            ),
+            # out of both ends low on the hand, tilted 31 deg towards the fingertips: the
+            # space beside the fingers
+            SensorMount(xyz=(0.0, 0.0685, 0.0711), rpy=(0.0, 1.0304, _H)),
+            SensorMount(xyz=(0.0, -0.0684, 0.0711), rpy=(0.0, 1.0304, -_H)),
+        ),
+    ),
+    # the front of the wrist (link 6's +x, above the hand), straight and tilted +-31 deg, and
+    # its side
+    UnitConfig(
+        id=106,
+        bus="skin0",
+        link="panda_link6",
+        mount=PoseMount(xyz=(0.0, 0.0, 0.0)),
+        sensors=(
+            SensorMount(xyz=(0.141, 0.007, 0.0), rpy=(0.0, _H, 0.0)),
+            SensorMount(xyz=(0.132, 0.007, 0.029), rpy=(0.0, 1.0304, 0.0)),
+            SensorMount(xyz=(0.132, 0.007, -0.029), rpy=(0.0, 2.1112, 0.0)),
+            # the wrist's free side face (+z; link 5 covers -z): two straight out, one tilted
+            # 35 deg down (-y) and one 27 deg back (-x)
+            SensorMount(xyz=(0.050, 0.0, 0.0639), rpy=(0.0, 0.0, 0.0)),
+            SensorMount(xyz=(0.0, 0.0, 0.0645), rpy=(0.0, 0.0, 0.0)),
+            SensorMount(xyz=(0.050, -0.041, 0.0586), rpy=(0.0, 0.6107, -_H)),
+            SensorMount(xyz=(-0.0432, 0.0, 0.0464), rpy=(0.0, 0.4636, math.pi)),
+        ),
+    ),
+    # the elbow's faces between the rings: link 3's +y and +z, link 4's +z and -x
+    UnitConfig(
+        id=107,
+        bus="skin0",
+        link="panda_link3",
+        mount=PoseMount(xyz=(0.0, 0.0, 0.0)),
+        sensors=(
+            SensorMount(xyz=(0.041, 0.101, -0.040), rpy=(0.0, _H, _H)),
+            SensorMount(xyz=(0.041, 0.021, 0.046), rpy=(0.0, 0.0, 0.0)),
+            SensorMount(xyz=(0.041, 0.094, 0.033), rpy=(0.0, _H / 2, _H)),
+        ),
+    ),
+    UnitConfig(
+        id=108,
+        bus="skin0",
+        link="panda_link4",
+        mount=PoseMount(xyz=(0.0, 0.0, 0.0)),
+        sensors=(
+            SensorMount(xyz=(-0.038, 0.038, 0.103), rpy=(0.0, 0.0, 0.0)),
+            SensorMount(xyz=(-0.130, 0.038, 0.024), rpy=(0.0, _H, math.pi)),
+            SensorMount(xyz=(-0.087, 0.038, 0.073), rpy=(0.0, _H / 2, math.pi)),
         ),
     ),
 )

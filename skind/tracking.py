@@ -7,6 +7,7 @@ axes) gives an angular velocity k_o e_R capped at the angular speed limit.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -14,6 +15,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from skind.config import GoalConfig, IkConfig
+from skind.jit import kernel
 
 FloatArray = NDArray[np.float64]
 
@@ -54,13 +56,14 @@ class GoalTracker:
         self.position = np.zeros(3)
         self.rotation = np.eye(3)
         self.has_orientation = False
-        self.speed = ik.default_speed
+        self.speed = float(ik.default_speed)
         self.active = False
         #: position error norm (m) and rotation error angle (rad) of the last update
         self.position_error = float("inf")
         self.rotation_error = 0.0
         self.xdot = np.zeros(6)
-        self._e = np.zeros(3)
+        _linear_twist(self.position, self.position, 1.0, 1.0, True, self.xdot)  # compile now
+        _angular_twist(self.xdot[3:], 1.0, 1.0, self.xdot)
 
     def set_goal(
         self,
@@ -73,7 +76,7 @@ class GoalTracker:
         self.has_orientation = orientation is not None
         if orientation is not None:
             self.rotation[:] = quat_to_matrix(orientation)
-        self.speed = speed
+        self.speed = float(speed)
         self.active = True
         self.position_error = float("inf")
 
@@ -84,30 +87,17 @@ class GoalTracker:
 
     def update(self, p: FloatArray, R: FloatArray) -> FloatArray:
         """Task twist (6,) for the tool at position ``p`` (m) and rotation ``R``."""
-        e = self._e
-        np.subtract(self.position, p, out=e)
-        err = float(np.sqrt(e @ e))
-        self.position_error = err
-        v = self.xdot[:3]
-        gain = self.ik.position_gain
-        if err * gain > self.speed:
-            np.multiply(e, self.speed / err, out=v)
-        else:
-            np.multiply(e, gain, out=v)
-        w = self.xdot[3:]
-        if self.has_orientation:
+        ik, orient = self.ik, self.has_orientation
+        self.position_error = _linear_twist(
+            self.position, p, self.speed, ik.position_gain, not orient, self.xdot
+        )
+        if orient:
             rot = pin.log3(self.rotation @ R.T)
-            ang = float(np.linalg.norm(rot))
-            self.rotation_error = ang
-            wmax = self.ik.max_angular_speed
-            og = self.ik.orientation_gain
-            if ang * og > wmax:
-                np.multiply(rot, wmax / ang, out=w)
-            else:
-                np.multiply(rot, og, out=w)
+            self.rotation_error = _angular_twist(
+                rot, ik.orientation_gain, ik.max_angular_speed, self.xdot
+            )
         else:
             self.rotation_error = 0.0
-            w[:] = 0.0
         return self.xdot
 
     def within_tolerance(self) -> bool:
@@ -115,3 +105,35 @@ class GoalTracker:
         if self.position_error > self.cfg.tolerance:
             return False
         return not (self.has_orientation and self.rotation_error > self.cfg.orientation_tolerance)
+
+
+@kernel
+def _linear_twist(
+    goal: FloatArray, p: FloatArray, speed: float, gain: float, still: bool, xdot: FloatArray
+) -> float:
+    """``xdot[:3] = gain e`` capped at ``speed`` for ``e = goal - p``; returns ``|e|`` (m).
+
+    With ``still`` the angular part ``xdot[3:]`` is zeroed.
+    """
+    ex = goal[0] - p[0]
+    ey = goal[1] - p[1]
+    ez = goal[2] - p[2]
+    err = math.sqrt(ex * ex + ey * ey + ez * ez)
+    k = speed / err if err * gain > speed else gain
+    xdot[0] = ex * k
+    xdot[1] = ey * k
+    xdot[2] = ez * k
+    if still:
+        for i in range(3, 6):
+            xdot[i] = 0.0
+    return err
+
+
+@kernel
+def _angular_twist(rot: FloatArray, gain: float, w_max: float, xdot: FloatArray) -> float:
+    """``xdot[3:] = gain rot`` capped at ``w_max``; returns the angle ``|rot|`` (rad)."""
+    ang = math.sqrt(rot[0] * rot[0] + rot[1] * rot[1] + rot[2] * rot[2])
+    k = w_max / ang if ang * gain > w_max else gain
+    for i in range(3):
+        xdot[3 + i] = rot[i] * k
+    return ang

@@ -42,7 +42,7 @@ import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from enum import StrEnum
-from typing import Any, Final
+from typing import Any, Final, cast
 
 import can
 import numpy as np
@@ -58,7 +58,7 @@ from drivers.skin_can.codec import (
     NOMINAL_PERIOD_S,
     FrameType,
 )
-from drivers.skin_can.crc import CRC8_TABLE, id_prefix_register
+from drivers.skin_can.crc import CRC8_TABLE, crc8_update, id_prefix_register
 
 __all__ = ["STATE_NEVER", "Counters", "DropReason", "SkinDecoder", "UnitSpec"]
 
@@ -69,6 +69,30 @@ _STATUS_WINDOW_MIN: Final = 3.0 * NOMINAL_PERIOD_S[FrameType.STATUS]
 _N_IDS: Final = 0x800
 _ID_PREFIX: Final[list[int]] = [id_prefix_register(i) for i in range(_N_IDS)]
 _IMU: Final = struct.Struct("<hhh")
+#: a frame's payload as the three little-endian words of bytes 0..5, byte 6 and byte 7
+_WORDS: Final = struct.Struct("<HHHBB")
+
+
+def _crc_word_table(pos: int) -> bytes:
+    """Contribution to the CRC register of the word at payload bytes ``pos``, ``pos + 1``.
+
+    CRC-8 without its initial value and final XOR is linear in the message bits, so the
+    register after the 9 covered bytes (id low, id high, payload 0..6) is the XOR of each
+    byte's contribution with all the others zero; two bytes at a time make one 64 KiB table.
+    """
+    after = 7 - pos - 2  # covered payload bytes after the word
+    lo = np.array([crc8_update(0, [v, 0] + [0] * after) for v in range(256)], dtype=np.uint8)
+    hi = np.array([crc8_update(0, [v] + [0] * after) for v in range(256)], dtype=np.uint8)
+    w = np.arange(0x10000)
+    table: bytes = (lo[w & 0xFF] ^ hi[w >> 8]).tobytes()
+    return table
+
+
+#: per identifier: its bytes' contribution, with the initial value and the final XOR folded in
+_CRC_ID: Final[list[int]] = [crc8_update(p, [0] * 7) ^ 0xFF for p in _ID_PREFIX]
+_CRC_W0: Final = _crc_word_table(0)
+_CRC_W1: Final = _crc_word_table(2)
+_CRC_W2: Final = _crc_word_table(4)
 _STATUS: Final = struct.Struct("<BBHH")
 
 
@@ -345,23 +369,38 @@ class SkinDecoder:
         # Hot-path lookup tables (plain lists: fastest indexing from Python).
         self._status_window = max(stale, _STATUS_WINDOW_MIN)
         self._row: list[int] = [-1] * (MAX_UNIT_ID + 1)
-        # PROX, keyed by unit_id << 4 | bank: first global index, and valid slots (0 = bad bank).
+        # PROX, keyed by unit_id << 4 | bank: first global index, and valid slots (1..3; 0 = a
+        # bank beyond the unit's sensors, -1 = a unit not configured on this bus).
         self._prox_base: list[int] = [0] * ((MAX_UNIT_ID + 1) * MAX_BANKS)
-        self._prox_n: list[int] = [0] * ((MAX_UNIT_ID + 1) * MAX_BANKS)
-        self._bank_seen: list[bool] = [False] * ((MAX_UNIT_ID + 1) * MAX_BANKS)
-        self._prox_keys: list[int] = []
+        self._prox_n: list[int] = [-1] * ((MAX_UNIT_ID + 1) * MAX_BANKS)
+        # (stream key, valid slots) of every configured bank, and every stream key per unit
+        # (for sensors_seen / units_seen: a stream has had a frame accepted once its last
+        # counter is set)
+        self._prox_keys: list[tuple[int, int]] = []
+        self._unit_keys: list[list[int]] = []
         for row, u in enumerate(specs):
             self._row[u.unit_id] = row
-            for bank in range(u.n_banks):
-                key = (u.unit_id << 4) | bank
-                self._prox_base[key] = u.first_index + 3 * bank
-                self._prox_n[key] = min(3, u.n_sensors - 3 * bank)
-                self._prox_keys.append(key)
+            keys: list[int] = []
+            for bank in range(MAX_BANKS):
+                ukey = (u.unit_id << 4) | bank
+                self._prox_n[ukey] = 0
+                if bank < u.n_banks:
+                    self._prox_base[ukey] = u.first_index + 3 * bank
+                    n_slots = min(3, u.n_sensors - 3 * bank)
+                    self._prox_n[ukey] = n_slots
+                    key = ((int(FrameType.PROX) << 7 | u.unit_id) << 4) | bank
+                    self._prox_keys.append((key, n_slots))
+                    keys.append(key)
+            for ftype in (FrameType.ACCEL, FrameType.GYRO, FrameType.STATUS):
+                keys.append((int(ftype) << 7 | u.unit_id) << 4)
+            self._unit_keys.append(keys)
         # Counter streams, keyed by arbitration_id << 4 | bank: last accepted counter (-1 =
         # none yet) and its receive time.
         self._last_ctr: list[int] = [-1] * (_N_IDS * MAX_BANKS)
         self._last_t: list[float] = [-math.inf] * (_N_IDS * MAX_BANKS)
-        self._unit_seen: list[bool] = [False] * n_units
+        # Flat memoryviews of the per-sensor arrays: item stores cost a third of numpy's.
+        self._raw_mv = self.raw_mm.data
+        self._t_mv = cast("memoryview[float]", self.t_rx.data)
 
     def feed(self, msg: can.Message, t: float) -> bool:
         """Check one frame and, if accepted, store its contents.
@@ -410,32 +449,24 @@ class SkinDecoder:
                     c.type += 1
                     return False
 
-            tab = CRC8_TABLE
-            r = tab[_ID_PREFIX[aid] ^ data[0]]
-            r = tab[r ^ data[1]]
-            r = tab[r ^ data[2]]
-            r = tab[r ^ data[3]]
-            r = tab[r ^ data[4]]
-            r = tab[r ^ data[5]]
-            b6 = data[6]
-            r = tab[r ^ b6]
-            if r ^ 0xFF != data[7]:
+            w0, w1, w2, b6, b7 = _WORDS.unpack_from(data)
+            if _CRC_ID[aid] ^ _CRC_W0[w0] ^ _CRC_W1[w1] ^ _CRC_W2[w2] ^ CRC8_TABLE[b6] != b7:
                 c.crc += 1
                 return False
 
             ftype = aid >> 7
             unit = aid & 0x7F
             if ftype == 1:  # PROX
-                row = self._row[unit]
-                if row < 0:
-                    c.unit += 1
-                    return False
-                ukey = (unit << 4) | (b6 >> 4)
+                bank = b6 >> 4
+                ukey = (unit << 4) | bank
                 n = self._prox_n[ukey]
-                if n == 0:
-                    c.bank += 1
+                if n <= 0:
+                    if n:
+                        c.unit += 1
+                    else:
+                        c.bank += 1
                     return False
-                key = (aid << 4) | (b6 >> 4)
+                key = (aid << 4) | bank
                 ctr = b6 & 0xF
                 last = self._last_ctr[key]
                 if last >= 0 and t - self._last_t[key] <= self.stale_after:
@@ -448,18 +479,16 @@ class SkinDecoder:
                 self._last_ctr[key] = ctr
                 self._last_t[key] = t
                 base = self._prox_base[ukey]
-                raw = self.raw_mm
-                trx = self.t_rx
-                raw[base] = data[0] | (data[1] << 8)
+                raw = self._raw_mv
+                trx = self._t_mv
+                raw[base] = w0
                 trx[base] = t
                 if n > 1:
-                    raw[base + 1] = data[2] | (data[3] << 8)
+                    raw[base + 1] = w1
                     trx[base + 1] = t
                     if n > 2:
-                        raw[base + 2] = data[4] | (data[5] << 8)
+                        raw[base + 2] = w2
                         trx[base + 2] = t
-                self._bank_seen[ukey] = True
-                self._unit_seen[row] = True
                 c.accepted += 1
                 return True
 
@@ -509,7 +538,6 @@ class SkinDecoder:
                     flat[i + 2] = z * GYRO_LSB
                     self.imu_gyro_t[row] = t
                 self.imu_t[row] = t
-            self._unit_seen[row] = True
             c.accepted += 1
             return True
         except Exception:
@@ -519,7 +547,8 @@ class SkinDecoder:
 
     def units_seen(self) -> int:
         """Count the configured units that had at least one frame accepted."""
-        return sum(self._unit_seen)
+        last = self._last_ctr
+        return sum(1 for keys in self._unit_keys if any(last[k] >= 0 for k in keys))
 
     def sensors_seen(self) -> int:
         """Count the configured sensors that ever got a reading (padding slots excluded).
@@ -527,6 +556,5 @@ class SkinDecoder:
         A sensor counts once any PROX frame carrying its slot was accepted, whatever the
         value (mm, free or fault).
         """
-        seen = self._bank_seen
-        n = self._prox_n
-        return sum(n[k] for k in self._prox_keys if seen[k])
+        last = self._last_ctr
+        return sum(n for key, n in self._prox_keys if last[key] >= 0)

@@ -35,6 +35,11 @@ def register(sub: Any) -> None:
 
     p = sub.add_parser("check-config", help="validate a file and print the resolved config")
     p.add_argument("file")
+    p.add_argument(
+        "--build",
+        action="store_true",
+        help="also build every stage (compiles the numba kernels into the cache; opens nothing)",
+    )
     p.set_defaults(func=cmd_check_config)
 
 
@@ -50,6 +55,10 @@ def cmd_check_config(args: argparse.Namespace) -> int:
     """Validate a configuration file and print it resolved (defaults filled in) as JSON."""
     cfg = load_config(args.file)
     print(json.dumps(cfg.model_dump(mode="json"), indent=2))
+    if args.build:
+        from skind.builder import build_components
+
+        build_components(cfg).close()
     return 0
 
 

@@ -8,6 +8,7 @@ from typing import Protocol
 import numpy as np
 
 from skind.config import JointLimits
+from skind.control.kernels import box_saturate, box_update
 from skind.control.params import JointBoxConfig
 from skind.control.task import TaskRef
 from skind.kinematics import Kinematics
@@ -79,6 +80,9 @@ class JointVelocityBox:
     Attributes:
         lo: (n,) lower bounds (rad/s) at the last :meth:`update`.
         hi: (n,) upper bounds (rad/s) at the last :meth:`update`.
+        bounds: (2, n) the rows ``[lo; hi]`` (``lo`` and ``hi`` are views of it).
+        table: (5, n) the rows ``[q_max; q_min; 2 A; V; 1/V]`` the kernels read.
+        inv_period: ``1/T`` (1/s).
 
     """
 
@@ -94,31 +98,17 @@ class JointVelocityBox:
         self.v_max = np.array(limits.dq_max, dtype=float)
         self.accel = cfg.accel_fraction * np.array(limits.ddq_max, dtype=float)
         n = len(self.q_min)
-        # row 0: distance to the upper limit, row 1: distance to the lower limit
-        self._limits = np.stack([self.q_max, self.q_min])
-        self._sign = np.array([[1.0], [-1.0]])
-        self._two_a = np.stack([2.0 * self.accel, 2.0 * self.accel])
-        self._dist = np.zeros((2, n))
-        # the three candidate bounds: one-period reach, stopping distance, velocity limit
-        self._cand = np.zeros((3, 2, n))
-        self._cand[2] = self.v_max
-        self._bound = np.zeros((2, n))
-        self.hi = self._bound[0]
-        self.lo = np.zeros(n)
-        self._inv_vmax = 1.0 / self.v_max
-        self._ratio = np.zeros(n)
+        self.table = np.stack(
+            [self.q_max, self.q_min, 2.0 * self.accel, self.v_max, 1.0 / self.v_max]
+        )
+        self.inv_period = 1.0 / self.period
+        self.bounds = np.zeros((2, n))
+        self.lo = self.bounds[0]
+        self.hi = self.bounds[1]
 
     def update(self, q: FloatArray) -> None:
         """Recompute :attr:`lo` and :attr:`hi` at joint positions ``q`` (rad)."""
-        dist, cand = self._dist, self._cand
-        np.subtract(self._limits, q, out=dist)
-        dist *= self._sign  # [q_max - q; q - q_min]
-        np.maximum(dist, 0.0, out=dist)  # outside a limit: 0, so the bound is 0
-        np.multiply(dist, 1.0 / self.period, out=cand[0])
-        np.multiply(dist, self._two_a, out=cand[1])
-        np.sqrt(cand[1], out=cand[1])
-        np.minimum.reduce(cand, axis=0, out=self._bound)
-        np.negative(self._bound[1], out=self.lo)
+        box_update(q, self.table, self.inv_period, self.bounds)
 
     def saturate(self, v: FloatArray) -> None:
         """Bring ``v`` (rad/s) inside the box in place.
@@ -128,11 +118,4 @@ class JointVelocityBox:
         ``[lo, hi]``: near a position limit only the joints concerned slow down, so one joint
         at its limit does not freeze the whole arm.
         """
-        ratio = self._ratio
-        np.abs(v, out=ratio)
-        ratio *= self._inv_vmax
-        peak = float(ratio.max())
-        if peak > 1.0:
-            v *= 1.0 / peak
-        np.minimum(v, self.hi, out=v)
-        np.maximum(v, self.lo, out=v)
+        box_saturate(v, self.table, self.bounds)

@@ -5,9 +5,12 @@ obstacle point ``o`` the closest point of the segment is ``c = a + t (b - a)`` w
 ``t = clamp((o - a)·(b - a) / |b - a|^2, 0, 1)`` (algorithms.md §2), the surface distance is
 ``d = |o - c| - radius`` and the unit normal ``n = (o - c)/|o - c|`` points toward the obstacle.
 Internally a segment is its centre ``m``, unit axis ``u`` and half-length ``h``; with
-``z = (o - m)·u`` and ``zc = clamp(z, -h, h)`` the same closest point is ``c = m + zc u`` and
-``|o - c|^2 = |o - m|^2 - zc (2 z - zc)``; one matrix product gives ``|o - m|^2`` and ``z`` for
-every point and capsule at once.
+``z = (o - m)·u`` and ``zc = clamp(z, -h, h)`` the same closest point is ``c = m + zc u``.
+
+Every query is one compiled kernel (:func:`skind.jit.kernel`): a loop over capsules and points
+that projects each point (``zc`` and ``|o - c|^2`` into preallocated buffers, see
+:attr:`BodyModel.last_projection`) and reduces on the fly (nearest point, soft minimum and its
+wrench, the self-filter mask), instead of dozens of small numpy calls per cycle.
 
 The point Jacobian at ``c`` comes from the joint Jacobians pinocchio computed in
 :meth:`Kinematics.update` (``data.J``: spatial velocities in the base frame, at its origin). A
@@ -27,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from skind.control.params import BodyConfig
+from skind.jit import kernel
 from skind.kinematics import Kinematics
 from skind.types import FloatArray, IntArray
 
@@ -100,33 +104,331 @@ class SoftProximity:
         self.rate = np.zeros(self.n_caps)
 
 
-#: The 6x8 matrix taking a capsule's weighted sums [S1 (3), S0, Szo (3), Sz] to its wrench
-#: [S1 - S0 m - Sz u; m x S1 + u x Szo]: flat positions of its entries that depend on the
-#: capsule's [m, u] (index into that six-vector, sign); the identity block is constant.
-_WMAP_POS = np.array([3, 11, 19, 7, 15, 23, 25, 26, 32, 34, 40, 41, 29, 30, 36, 38, 44, 45])
-_WMAP_SRC = np.array([0, 1, 2, 3, 4, 5, 2, 1, 2, 0, 1, 0, 5, 4, 5, 3, 4, 3])
-_WMAP_SIGN = np.array(
-    [
-        -1.0,
-        -1.0,
-        -1.0,
-        -1.0,
-        -1.0,
-        -1.0,
-        -1.0,
-        1.0,
-        1.0,
-        -1.0,
-        -1.0,
-        1.0,
-        -1.0,
-        1.0,
-        1.0,
-        -1.0,
-        -1.0,
-        1.0,
-    ]
-)
+# -- compiled kernels --------------------------------------------------------------------------
+# Shared layout: ``mu`` (n, 6) is [m, u] per capsule, ``feat`` the flat (5, N) point features
+# [x; y; z; 1; |o|^2], ``zc`` and ``d2`` flat (n, N) buffers (capsule-major).
+
+
+@kernel
+def _place(placements: FloatArray, joint: IntArray, local: FloatArray, mu: FloatArray) -> None:
+    """``m = R m_loc + p``, ``u = R u_loc`` per capsule from its joint's SE3 (R column-major)."""
+    for i in range(joint.shape[0]):
+        s = placements[joint[i]]
+        for r in range(3):
+            m = 0.0
+            u = 0.0
+            for k in range(3):
+                rk = s[3 * k + r]
+                m += rk * local[i, k]
+                u += rk * local[i, 3 + k]
+            mu[i, r] = m + s[9 + r]
+            mu[i, 3 + r] = u
+
+
+@kernel
+def _project(
+    points: FloatArray,
+    N: int,
+    mu: FloatArray,
+    half: FloatArray,
+    feat: FloatArray,
+    zc: FloatArray,
+    d2: FloatArray,
+) -> None:
+    """Point features, then ``zc = clamp((o - m)·u, -h, h)`` and ``d2 = |o - m - zc u|^2``."""
+    for j in range(N):
+        x = points[j, 0]
+        y = points[j, 1]
+        z = points[j, 2]
+        feat[j] = x
+        feat[N + j] = y
+        feat[2 * N + j] = z
+        feat[3 * N + j] = 1.0
+        feat[4 * N + j] = x * x + y * y + z * z
+    for i in range(mu.shape[0]):
+        mx, my, mz = mu[i, 0], mu[i, 1], mu[i, 2]
+        ux, uy, uz = mu[i, 3], mu[i, 4], mu[i, 5]
+        h = half[i]
+        b = i * N
+        for j in range(N):
+            dx = feat[j] - mx
+            dy = feat[N + j] - my
+            dz = feat[2 * N + j] - mz
+            c = min(max(dx * ux + dy * uy + dz * uz, -h), h)
+            ex = dx - c * ux
+            ey = dy - c * uy
+            ez = dz - c * uz
+            zc[b + j] = c
+            d2[b + j] = ex * ex + ey * ey + ez * ez
+
+
+@kernel
+def _distances(
+    points: FloatArray,
+    N: int,
+    mu: FloatArray,
+    half: FloatArray,
+    radius: FloatArray,
+    feat: FloatArray,
+    zc: FloatArray,
+    d2: FloatArray,
+) -> None:
+    """Project, then turn ``d2`` into surface distances ``sqrt(max(d2, 0)) - radius``."""
+    _project(points, N, mu, half, feat, zc, d2)
+    for i in range(mu.shape[0]):
+        b = i * N
+        r = radius[i]
+        for j in range(N):
+            d2[b + j] = math.sqrt(max(d2[b + j], 0.0)) - r
+
+
+@kernel
+def _nearest(
+    points: FloatArray,
+    N: int,
+    mu: FloatArray,
+    half: FloatArray,
+    radius: FloatArray,
+    feat: FloatArray,
+    zc: FloatArray,
+    d2: FloatArray,
+    out: FloatArray,
+) -> None:
+    """Project, then each capsule's surface distance to its nearest point into ``out``."""
+    _project(points, N, mu, half, feat, zc, d2)
+    for i in range(mu.shape[0]):
+        b = i * N
+        lo = d2[b]
+        for j in range(1, N):
+            v = d2[b + j]
+            if v < lo:
+                lo = v
+        out[i] = math.sqrt(max(lo, 0.0)) - radius[i]
+
+
+@kernel
+def _inside(
+    points: FloatArray,
+    N: int,
+    mu: FloatArray,
+    half: FloatArray,
+    radius: FloatArray,
+    margin: float,
+    feat: FloatArray,
+    zc: FloatArray,
+    d2: FloatArray,
+) -> BoolArray:
+    """Project, then the mask of points with ``d2 <= max(radius + margin, 0)^2`` somewhere."""
+    _project(points, N, mu, half, feat, zc, d2)
+    mask = np.zeros(N, dtype=np.bool_)
+    for i in range(mu.shape[0]):
+        b = i * N
+        g = max(radius[i] + margin, 0.0)
+        lim = g * g
+        for j in range(N):
+            if d2[b + j] <= lim:
+                mask[j] = True
+    return mask
+
+
+@kernel
+def _closest(
+    points: FloatArray,
+    N: int,
+    kk: int,
+    mu: FloatArray,
+    half: FloatArray,
+    radius: FloatArray,
+    feat: FloatArray,
+    zc: FloatArray,
+    d2: FloatArray,
+    index: IntArray,
+    distance: FloatArray,
+    normal: FloatArray,
+    point: FloatArray,
+    valid: BoolArray,
+) -> None:
+    """Project, then the ``kk`` nearest points of each capsule (first minimum wins, as argmin).
+
+    A picked point's ``d2`` becomes ``+inf`` so that the next pick skips it (not after the last).
+    """
+    _project(points, N, mu, half, feat, zc, d2)
+    for i in range(mu.shape[0]):
+        b = i * N
+        for jj in range(kk):
+            best = 0
+            lo = d2[b]
+            if lo == lo:  # a NaN is the minimum, as for argmin
+                for j in range(1, N):
+                    v = d2[b + j]
+                    if v != v:
+                        best = j
+                        lo = v
+                        break
+                    if v < lo:
+                        best = j
+                        lo = v
+            index[i, jj] = best
+            if jj + 1 < kk:
+                d2[b + best] = math.inf
+            valid[i, jj] = True
+            c = zc[b + best]
+            r = math.sqrt(max(lo, 1e-24))  # the floor keeps a point on the axis finite
+            for e in range(3):
+                ce = mu[i, 3 + e] * c + mu[i, e]
+                point[i, jj, e] = ce
+                normal[i, jj, e] = (points[best, e] - ce) / r
+            distance[i, jj] = r - radius[i]
+
+
+@kernel
+def _soft(
+    points: FloatArray,
+    velocities: FloatArray,
+    has_velocities: bool,
+    N: int,
+    smoothing: float,
+    cutoff: float,
+    mu: FloatArray,
+    half: FloatArray,
+    radius: FloatArray,
+    movable: BoolArray,
+    feat: FloatArray,
+    zc: FloatArray,
+    d2: FloatArray,
+    distance: FloatArray,
+    nearest: FloatArray,
+    wrench: FloatArray,
+    rate: FloatArray,
+) -> None:
+    """Project, then the soft minimum, its wrench and rate per capsule (see ``soft_closest``).
+
+    Per kept capsule one pass accumulates, with softmax numerators ``w`` (1 at the nearest
+    point) and ``w' = w / r_o``: ``sum w``, ``S0 = sum w'``, ``S1 = sum w' o``,
+    ``Sz = sum w' zc``, ``Szo = sum w' zc o`` (and with velocities ``sum w' o·v``,
+    ``sum w' v``, ``sum w' zc v``); the wrench is ``[S1 - S0 m - Sz u; m x S1 + u x Szo]``
+    over ``sum w``, the rate ``(sum w' o·v - m·sum w' v - u·sum w' zc v)`` over ``sum w``.
+    """
+    _project(points, N, mu, half, feat, zc, d2)
+    limit = cutoff + smoothing * math.log(N)
+    inv_len = 1.0 / smoothing
+    for i in range(mu.shape[0]):
+        b = i * N
+        lo = d2[b]
+        for j in range(1, N):
+            v = d2[b + j]
+            if v < lo:
+                lo = v
+        rmin = math.sqrt(max(lo, 1e-18))  # the floor keeps a point on the axis finite
+        near = rmin - radius[i]
+        nearest[i] = near
+        distance[i] = math.inf
+        rate[i] = 0.0
+        for e in range(6):
+            wrench[i, e] = 0.0
+        if not (movable[i] and near < limit):
+            continue
+        tot = 0.0
+        s0 = 0.0
+        s1x = 0.0
+        s1y = 0.0
+        s1z = 0.0
+        sz = 0.0
+        szx = 0.0
+        szy = 0.0
+        szz = 0.0
+        sov = 0.0
+        svx = 0.0
+        svy = 0.0
+        svz = 0.0
+        szvx = 0.0
+        szvy = 0.0
+        szvz = 0.0
+        # a point beyond rmin + 60 L weighs at most e^-60 against the nearest point's 1: below
+        # the rounding of every sum, so it is left out (exp into denormals is slow, too)
+        far = rmin + 60.0 * smoothing
+        far2 = far * far
+        for j in range(N):
+            if d2[b + j] > far2:
+                continue
+            r = math.sqrt(max(d2[b + j], 1e-18))
+            a = (rmin - r) * inv_len
+            if a < -60.0:
+                a = -60.0
+            w = math.exp(a)
+            tot += w
+            w /= r  # w' turns o - c_o into the unit normal n_o
+            wz = w * zc[b + j]
+            x = feat[j]
+            y = feat[N + j]
+            z = feat[2 * N + j]
+            s0 += w
+            s1x += w * x
+            s1y += w * y
+            s1z += w * z
+            sz += wz
+            szx += wz * x
+            szy += wz * y
+            szz += wz * z
+            if has_velocities:
+                vx = velocities[j, 0]
+                vy = velocities[j, 1]
+                vz = velocities[j, 2]
+                sov += w * (x * vx + y * vy + z * vz)
+                svx += w * vx
+                svy += w * vy
+                svz += w * vz
+                szvx += wz * vx
+                szvy += wz * vy
+                szvz += wz * vz
+        mx, my, mz = mu[i, 0], mu[i, 1], mu[i, 2]
+        ux, uy, uz = mu[i, 3], mu[i, 4], mu[i, 5]
+        inv = 1.0 / tot  # softmax normalisation
+        wrench[i, 0] = (s1x - s0 * mx - sz * ux) * inv
+        wrench[i, 1] = (s1y - s0 * my - sz * uy) * inv
+        wrench[i, 2] = (s1z - s0 * mz - sz * uz) * inv
+        wrench[i, 3] = (my * s1z - mz * s1y + uy * szz - uz * szy) * inv
+        wrench[i, 4] = (mz * s1x - mx * s1z + uz * szx - ux * szz) * inv
+        wrench[i, 5] = (mx * s1y - my * s1x + ux * szy - uy * szx) * inv
+        if has_velocities:
+            mv = mx * svx + my * svy + mz * svz + ux * szvx + uy * szvy + uz * szvz
+            rate[i] = (sov - mv) * inv
+        # soft minimum d_min - L log(sum e^{-(d - d_min)/L}), to the surface
+        distance[i] = near - smoothing * math.log(tot)
+
+
+@kernel
+def _jacobian_rows(wrench: FloatArray, jac: FloatArray, mask: FloatArray, out: FloatArray) -> None:
+    """``out = (wrench @ jac) * mask``."""
+    for i in range(out.shape[0]):
+        for c in range(out.shape[1]):
+            acc = 0.0
+            for k in range(6):
+                acc += wrench[i, k] * jac[k, c]
+            out[i, c] = acc * mask[i, c]
+
+
+@kernel
+def _approach_rows(
+    normal: FloatArray, point: FloatArray, jac: FloatArray, mask: FloatArray, out: FloatArray
+) -> None:
+    """``out = ([n; c x n] @ jac) * mask`` row by row."""
+    for i in range(out.shape[0]):
+        nx, ny, nz = normal[i, 0], normal[i, 1], normal[i, 2]
+        cx, cy, cz = point[i, 0], point[i, 1], point[i, 2]
+        w3 = cy * nz - cz * ny
+        w4 = cz * nx - cx * nz
+        w5 = cx * ny - cy * nx
+        for c in range(out.shape[1]):
+            acc = (
+                nx * jac[0, c]
+                + ny * jac[1, c]
+                + nz * jac[2, c]
+                + w3 * jac[3, c]
+                + w4 * jac[4, c]
+                + w5 * jac[5, c]
+            )
+            out[i, c] = acc * mask[i, c]
 
 
 class BodyModel:
@@ -167,8 +469,8 @@ class BodyModel:
         self.nv = int(model.nv)
         self.links = tuple(c.link for c in cfg.capsules)
         joints: list[int] = []
-        # per capsule, the matrix G with [m, u] = S G for S = [R column-major, p] of its joint
-        gmat = np.zeros((n, _SE3_DOUBLES, 6))
+        # per capsule [m, u] in its joint's frame
+        self._local = np.zeros((n, 6))
         self.half_length = np.zeros(n)
         for i, cap in enumerate(cfg.capsules):
             if not model.existFrame(cap.link):
@@ -183,15 +485,9 @@ class BodyModel:
             a = rot @ np.asarray(cap.a) + pos
             b = rot @ np.asarray(cap.b) + pos
             length = float(np.linalg.norm(b - a))
-            m_loc = 0.5 * (a + b)
-            u_loc = (b - a) / length if length > 1e-12 else np.array([0.0, 0.0, 1.0])
+            self._local[i, :3] = 0.5 * (a + b)
+            self._local[i, 3:] = (b - a) / length if length > 1e-12 else (0.0, 0.0, 1.0)
             self.half_length[i] = 0.5 * length
-            for k in range(3):
-                for r in range(3):
-                    gmat[i, 3 * k + r, r] = m_loc[k]
-                    gmat[i, 3 * k + r, 3 + r] = u_loc[k]
-            gmat[i, 9:12, :3] = np.eye(3)
-        self._gmat = gmat
         self.joint = np.array(joints, dtype=np.int64)
         self.movable = self.joint != 0
         self.fixed = ~self.movable
@@ -203,48 +499,41 @@ class BodyModel:
                     idx = int(model.joints[sj].idx_v)
                     self.column_mask[i, idx : idx + int(model.joints[sj].nv)] = 1.0
         self._njoints = int(model.njoints)
-        self._se3 = np.zeros((n, _SE3_DOUBLES))
-        self._mu = np.zeros((n, 1, 6))
-        self.center = self._mu[:, 0, :3]
-        self.axis = self._mu[:, 0, 3:]
-        # per capsule the rows [-2 m, |m|^2, 1] and [u, -m·u, 0]: times the point features
-        # [o; 1; |o|^2] they give |o - m|^2 and z = (o - m)·u
-        self._x = np.zeros((2, n, 5))
-        self._x[0, :, 4] = 1.0
-        self._xflat = self._x.reshape(2 * n, 5)
-        self._xscale = np.array([[[-2.0]], [[1.0]]])
-        self._xsign = np.array([[-0.5], [-1.0]])
-        self._xprod = np.zeros((2, n, 3))
-        self._xdot = np.zeros((2, n))
-        self._h = self.half_length[:, None]
-        self._neg_h = -self._h
-        self._r = self.radius[:, None]
-        self._buf_pts = np.zeros(5 * capacity)
-        self._ones_n = -1
-        self._last = (np.zeros((n, 0)), np.zeros((n, 0)))
-        self._buf_sq = np.zeros(3 * capacity)
-        self._buf_m = np.zeros(2 * n * capacity)
-        self._buf_d2 = np.zeros(n * capacity)
-        self._buf_zc = np.zeros(n * capacity)
-        self._buf_w = np.zeros(2 * n * capacity)
-        self._buf_v = np.zeros(4 * capacity)
-        self._rows = np.arange(n)
+        self._mu = np.zeros((n, 6))  # [m, u] per capsule, base frame
+        self.center = self._mu[:, :3]
+        self.axis = self._mu[:, 3:]
+        self._feat = np.zeros(5 * capacity)  # features [o; 1; |o|^2] of the last projection
+        self._zc = np.zeros(n * capacity)
+        self._d2 = np.zeros(n * capacity)
+        self._last_n = 0  # points in the last projection
         self._prox: dict[int, Proximity] = {}
         self.soft = SoftProximity(n)
-        self._tot = np.zeros(n)
-        self._rmin = np.zeros(n)
-        self._keep = np.zeros(n, dtype=bool)
-        self._buf_dist = np.zeros(n * capacity)
-        self._wrench_k = np.zeros((n, 6))
-        self._scale = np.zeros(n)
-        self._sums = np.zeros((n, 2, 4))
-        self._vsums = np.zeros((n, 2, 4))
-        self._wrench_map = np.zeros((n, 6, 8))
-        self._wrench_map[:, [0, 1, 2], [0, 1, 2]] = 1.0
-        self._wmap_tmp = np.zeros((n, len(_WMAP_POS)))
-        self._w = np.zeros((0, 6))
         self._key = b""
         self._bind(kin)
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run every kernel once (compiles, or loads the on-disk cache), then reset the state.
+
+        So that the first control cycle never waits for numba.
+        """
+        pts = np.zeros((1, 3))
+        rows = np.zeros((self.n, self.nv))
+        _place(self._placements, self.joint, self._local, self._mu)
+        self.project(pts)
+        self.distances(pts)
+        self.nearest(pts, np.zeros(self.n))
+        self.points_inside(pts)
+        self.soft_closest(pts, 1.0, pts)
+        self.soft_closest(pts, 1.0)
+        prox = self.closest(pts, 1)
+        self.jacobian_rows(self.soft.wrench, self.column_mask, rows)
+        self.approach_rows(prox.normal[:, 0], prox.point[:, 0], self.column_mask, rows)
+        self.approach_rows(np.zeros((self.n, 3)), np.zeros((self.n, 3)), self.column_mask, rows)
+        self._mu[:] = 0.0
+        self._last_n = 0
+        self._prox.clear()
+        self.soft = SoftProximity(self.n)
 
     # -- per cycle ---------------------------------------------------------------------------
     def _bind(self, kin: Kinematics) -> None:
@@ -293,14 +582,7 @@ class BodyModel:
             for j, (rot, pos) in enumerate(self._views):
                 self._placements[j, :9] = rot.ravel(order="F")
                 self._placements[j, 9:] = pos
-        self._placements.take(self.joint, axis=0, out=self._se3)
-        np.matmul(self._se3[:, None, :], self._gmat, out=self._mu)
-        x = self._x
-        mu = self._mu.reshape(self.n, 2, 3).transpose(1, 0, 2)
-        np.multiply(mu, self._xscale, out=x[:, :, :3])  # [-2 m; u]
-        np.multiply(x[:, :, :3], self.center, out=self._xprod)
-        np.add.reduce(self._xprod, axis=2, out=self._xdot)  # [-2 |m|^2; m·u]
-        np.multiply(self._xdot, self._xsign, out=x[:, :, 3])
+        _place(self._placements, self.joint, self._local, self._mu)
 
     @property
     def a(self) -> FloatArray:
@@ -313,6 +595,16 @@ class BodyModel:
         return np.asarray(self.center + self.half_length[:, None] * self.axis)
 
     # -- queries ------------------------------------------------------------------------------
+    def _points(self, points: FloatArray) -> tuple[FloatArray, int]:
+        """``points`` as the kernels take them (C-contiguous float64), and how many."""
+        N = len(points)
+        if N > self.capacity:
+            raise ValueError(f"{N} points exceed the body model's capacity {self.capacity}")
+        if points.dtype != np.float64 or not points.flags.c_contiguous:
+            points = np.ascontiguousarray(points, dtype=np.float64)
+        self._last_n = N
+        return points, N
+
     def project(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Closest-point coordinate and squared segment distance of every point and capsule.
 
@@ -321,35 +613,13 @@ class BodyModel:
 
         Returns:
             ``zc`` (n, N): axial coordinate of the closest point ``c = center + zc axis`` (m),
-            and ``d2`` (n, N): squared distance ``|o - c|^2`` (m^2; rounding may leave -1e-17
-            for a point on the axis). Views of scratch buffers, valid until the next query.
+            and ``d2`` (n, N): squared distance ``|o - c|^2`` (m^2). Views of scratch buffers,
+            valid until the next query.
 
         """
-        N = len(points)
-        if N > self.capacity:
-            raise ValueError(f"{N} points exceed the body model's capacity {self.capacity}")
-        n = self.n
-        pts = self._buf_pts[: 5 * N].reshape(5, N)  # features [o; 1; |o|^2], contiguous
-        pts[:3] = points.T
-        if N != self._ones_n:  # the row of ones survives while N stays the same
-            pts[3] = 1.0
-            self._ones_n = N
-        sq = self._buf_sq[: 3 * N].reshape(3, N)
-        np.square(pts[:3], out=sq)
-        np.add.reduce(sq, axis=0, out=pts[4])
-        m = self._buf_m[: 2 * n * N].reshape(2 * n, N)
-        np.matmul(self._xflat, pts, out=m)  # [|o - m|^2; z]
-        z = m[n:]
-        zc = self._buf_zc[: n * N].reshape(n, N)
-        np.minimum(z, self._h, out=zc)
-        np.maximum(zc, self._neg_h, out=zc)
-        d2 = self._buf_d2[: n * N].reshape(n, N)
-        np.subtract(z, zc, out=d2)
-        d2 += z
-        d2 *= zc  # zc (2 z - zc)
-        np.subtract(m[:n], d2, out=d2)
-        self._last = (zc, d2)
-        return zc, d2
+        pts, N = self._points(points)
+        _project(pts, N, self._mu, self.half_length, self._feat, self._zc, self._d2)
+        return self.last_projection
 
     @property
     def last_projection(self) -> tuple[FloatArray, FloatArray]:
@@ -358,42 +628,52 @@ class BodyModel:
         :meth:`closest` with ``k > 1`` leaves ``+inf`` in ``d2`` at the points it picked and
         :meth:`distances` turns ``d2`` into the surface distances; the other queries keep it.
         """
-        return self._last
+        size = self.n * self._last_n
+        return (
+            self._zc[:size].reshape(self.n, self._last_n),
+            self._d2[:size].reshape(self.n, self._last_n),
+        )
 
     def feature_rows(self, N: int) -> FloatArray:
         """(5, N) point features ``[x; y; z; 1; |o|^2]`` of the last :meth:`project` of N points."""
-        return self._buf_pts[: 5 * N].reshape(5, N)
+        return self._feat[: 5 * N].reshape(5, N)
 
     def distances(self, points: FloatArray) -> FloatArray:
         """Surface distance (m) of every point to every capsule: (n, N), negative inside.
 
         The result is a scratch view, valid until the next query.
         """
-        _, d2 = self.project(points)
-        np.maximum(d2, 0.0, out=d2)
-        np.sqrt(d2, out=d2)
-        d2 -= self._r
-        return d2
+        pts, N = self._points(points)
+        _distances(pts, N, self._mu, self.half_length, self.radius, self._feat, self._zc, self._d2)
+        return self.last_projection[1]
 
     def nearest(self, points: FloatArray, out: FloatArray) -> FloatArray:
         """Each capsule's distance (m) to its nearest point, into ``out`` (n,); inf if none."""
         if len(points) == 0:
             out[:] = np.inf
             return out
-        _, d2 = self.project(points)
-        d2.min(axis=1, out=out)
-        np.maximum(out, 0.0, out=out)
-        np.sqrt(out, out=out)
-        out -= self.radius
+        pts, N = self._points(points)
+        _nearest(
+            pts, N, self._mu, self.half_length, self.radius, self._feat, self._zc, self._d2, out
+        )
         return out
 
     def points_inside(self, points: FloatArray, margin: float = 0.0) -> BoolArray:
         """Mask (N,) of the points within ``margin`` (m) of some capsule's surface."""
         if len(points) == 0:
             return np.zeros(0, dtype=bool)
-        _, d2 = self.project(points)
-        lim = np.maximum(self.radius + margin, 0.0) ** 2
-        return np.asarray(np.any(d2 <= lim[:, None], axis=0))
+        pts, N = self._points(points)
+        return _inside(
+            pts,
+            N,
+            self._mu,
+            self.half_length,
+            self.radius,
+            float(margin),
+            self._feat,
+            self._zc,
+            self._d2,
+        )
 
     def closest(self, points: FloatArray, k: int = 1) -> Proximity:
         """Find the ``k`` nearest points of every capsule, nearest first.
@@ -417,27 +697,23 @@ class BodyModel:
             prox.distance[:, kk:] = np.inf
         if kk == 0:
             return prox
-        zc, d2 = self.project(points)
-        rows = self._rows
-        dsel = prox.distance[:, :kk]
-        sel = prox.index[:, :kk]
-        for j in range(kk):
-            idx = prox.index[:, j]
-            d2.argmin(axis=1, out=idx)
-            dsel[:, j] = d2[rows, idx]
-            if j + 1 < kk:
-                d2[rows, idx] = np.inf
-        prox.valid[:, :kk] = True
-        c = prox.point[:, :kk]
-        np.multiply(self.axis[:, None, :], zc[rows[:, None], sel][:, :, None], out=c)
-        c += self.center[:, None, :]
-        diff = prox.normal[:, :kk]
-        np.subtract(points.take(sel, axis=0), c, out=diff)
-        # |o - c| from the squared distance; the floor keeps a point on the axis finite
-        np.maximum(dsel, 1e-24, out=dsel)
-        np.sqrt(dsel, out=dsel)
-        diff /= dsel[:, :, None]
-        dsel -= self._r
+        pts, N = self._points(points)
+        _closest(
+            pts,
+            N,
+            kk,
+            self._mu,
+            self.half_length,
+            self.radius,
+            self._feat,
+            self._zc,
+            self._d2,
+            prox.index,
+            prox.distance,
+            prox.normal,
+            prox.point,
+            prox.valid,
+        )
         return prox
 
     def soft_closest(
@@ -463,77 +739,39 @@ class BodyModel:
             :attr:`soft` (see :class:`SoftProximity`), overwritten by the next call.
 
         """
-        soft, N = self.soft, len(points)
-        if N == 0:
+        soft = self.soft
+        if len(points) == 0:
             soft.distance[:] = np.inf
             soft.nearest[:] = np.inf
             soft.wrench[:] = 0.0
             soft.rate[:] = 0.0
             return soft
-        zc, d2 = self.project(points)
-        rmin, near = self._rmin, soft.nearest
-        d2.min(axis=1, out=rmin)
-        np.maximum(rmin, 1e-18, out=rmin)  # the floor keeps a point on the axis finite
-        np.sqrt(rmin, out=rmin)
-        np.subtract(rmin, self.radius, out=near)
-        # the capsules worth the work: movable, and maybe within the cutoff
-        keep = self._keep
-        np.less(near, cutoff + smoothing * math.log(N), out=keep)
-        keep &= self.movable
-        idx = np.flatnonzero(keep)
-        k = len(idx)
-        soft.distance[:] = np.inf
-        soft.wrench[:] = 0.0
-        soft.rate[:] = 0.0
-        if k == 0:
-            return soft
-        dist = self._buf_dist[: k * N].reshape(k, N)
-        np.take(d2, idx, axis=0, out=dist)
-        np.maximum(dist, 1e-18, out=dist)
-        np.sqrt(dist, out=dist)  # r_o = |o - c_o|
-        wts = self._buf_w[: 2 * k * N].reshape(k, 2, N)  # per capsule: [w'; w' zc]
-        w, wz = wts[:, 0], wts[:, 1]
-        np.subtract(rmin[idx][:, None], dist, out=w)
-        w *= 1.0 / smoothing
-        np.maximum(w, -60.0, out=w)  # exp into denormals is ~50x slower; e^-60 weighs nothing
-        np.exp(w, out=w)  # softmax numerators, 1 at the nearest point
-        tot = self._tot[:k]
-        w.sum(axis=1, out=tot)
-        w /= dist  # w' = w / r_o turns o - c_o into the unit normal n_o
-        np.take(zc, idx, axis=0, out=wz)
-        wz *= w
-        flat = wts.reshape(2 * k, N)
-        sums = self._sums[:k]  # per capsule [sum w' o, sum w', sum w' zc o, sum w' zc]
-        np.matmul(flat, self.feature_rows(N)[:4].T, out=sums.reshape(2 * k, 4))
-        # wrench = [S1 - S0 m - Sz u; m x S1 + u x Szo] / sum w, one 6x8 matrix per capsule
-        mu = self._mu[idx, 0]  # (k, 6): [m, u]
-        gmat = self._wrench_map[:k]
-        np.multiply(mu[:, _WMAP_SRC], _WMAP_SIGN, out=self._wmap_tmp[:k])
-        gmat.reshape(k, 48)[:, _WMAP_POS] = self._wmap_tmp[:k]
-        wk = self._wrench_k[:k]
-        np.matmul(gmat, sums.reshape(k, 8, 1), out=wk[:, :, None])
-        inv = self._scale[:k]
-        np.reciprocal(tot, out=inv)
-        wk *= inv[:, None]  # softmax normalisation
-        soft.wrench[idx] = wk
-        if velocities is not None:
-            # sum w n·v = (sum w' o·v - m·(sum w' v) - u·(sum w' zc v)) / sum w
-            vf = self._buf_v[: 4 * N].reshape(4, N)  # features [v; o·v]
-            vf[:3] = velocities.T
-            prod = self._buf_sq[: 3 * N].reshape(3, N)
-            np.multiply(self.feature_rows(N)[:3], vf[:3], out=prod)
-            np.add.reduce(prod, axis=0, out=vf[3])
-            vs = self._vsums[:k]
-            np.matmul(flat, vf.T, out=vs.reshape(2 * k, 4))
-            rk = np.einsum("ijk,ijk->i", mu.reshape(k, 2, 3), vs[:, :, :3])
-            np.subtract(vs[:, 0, 3], rk, out=rk)
-            rk *= inv
-            soft.rate[idx] = rk
-        # soft minimum d_min - L log(sum e^{-(d - d_min)/L}), to the surface
-        np.log(tot, out=tot)
-        tot *= -smoothing
-        tot += near[idx]
-        soft.distance[idx] = tot
+        pts, N = self._points(points)
+        if velocities is None:
+            vel, has_vel = pts, False
+        else:
+            vel, has_vel = velocities, True
+            if vel.dtype != np.float64 or not vel.flags.c_contiguous:
+                vel = np.ascontiguousarray(vel, dtype=np.float64)
+        _soft(
+            pts,
+            vel,
+            has_vel,
+            N,
+            float(smoothing),
+            float(cutoff),
+            self._mu,
+            self.half_length,
+            self.radius,
+            self.movable,
+            self._feat,
+            self._zc,
+            self._d2,
+            soft.distance,
+            soft.nearest,
+            soft.wrench,
+            soft.rate,
+        )
         return soft
 
     def jacobian_rows(self, wrench: FloatArray, mask: FloatArray, out: FloatArray) -> FloatArray:
@@ -541,8 +779,7 @@ class BodyModel:
 
         A wrench ``[n; c x n]`` gives the approach speed ``n^T J_c`` of the body point ``c``.
         """
-        np.dot(wrench, self.joint_jacobians, out=out)
-        out *= mask
+        _jacobian_rows(wrench, self.joint_jacobians, mask, out)
         return out
 
     def approach_rows(
@@ -560,17 +797,5 @@ class BodyModel:
             ``out``.
 
         """
-        M = len(normal)
-        if self._w.shape[0] != M:
-            self._w = np.zeros((M, 6))
-        w = self._w
-        w[:, :3] = normal
-        cx, cy, cz = point[:, 0], point[:, 1], point[:, 2]
-        nx, ny, nz = normal[:, 0], normal[:, 1], normal[:, 2]
-        np.multiply(cy, nz, out=w[:, 3])
-        w[:, 3] -= cz * ny
-        np.multiply(cz, nx, out=w[:, 4])
-        w[:, 4] -= cx * nz
-        np.multiply(cx, ny, out=w[:, 5])
-        w[:, 5] -= cy * nx
-        return self.jacobian_rows(w, mask, out)
+        _approach_rows(normal, point, self.joint_jacobians, mask, out)
+        return out

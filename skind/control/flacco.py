@@ -26,19 +26,22 @@ documented); obstacle velocities are ignored by this controller.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from skind.config import IkConfig, JointLimits
 from skind.control.base import ControlStatus
-from skind.control.body import BodyModel
+from skind.control.body import BodyModel, Proximity
 from skind.control.ik import IkController
+from skind.control.kernels import NOT_FINITE, SINGULAR, SOLVE_FAILED, flacco_command, flacco_start
+from skind.control.kernels import SNS_TOLERANCE as SNS_TOLERANCE
+from skind.control.kernels import sns as _sns
 from skind.control.params import BodyConfig, FlaccoConfig, JointBoxConfig
 from skind.control.task import TaskRef
+from skind.jit import kernel
 from skind.kinematics import Kinematics
-from skind.types import FloatArray, ObstacleCloud
-
-#: bound violation (rad/s) the SNS loop tolerates before it saturates a joint.
-SNS_TOLERANCE = 1e-9
+from skind.types import FloatArray, IntArray, ObstacleCloud
 
 
 def flacco_magnitude(d: FloatArray, v_max: float, rho: float, alpha: float) -> FloatArray:
@@ -108,33 +111,89 @@ class FlaccoController:
         self.task_scale = 1.0
         self.saturated = 0
         self._rows = np.zeros((b.n, nv))
-        self._bound = np.zeros((b.n, nv))
         self._d = np.zeros(b.n)
-        self._risk = np.zeros(b.n)
         self._fixed_inf = np.where(b.movable, 0.0, np.inf)
-        self._rep_w = np.zeros(2 * len(self._ee) * b.capacity)
+        self._cand = np.zeros((2, nv))
         self._xd = np.zeros(6)
         self._q0 = np.zeros(nv)
+        self._out = np.zeros(nv)
         self.fallbacks = 0
         self.min_distance: float | None = None
         self.active_constraints = 0
+        self._warm_up()
 
     def magnitude(self, d: FloatArray) -> FloatArray:
         """``v(d)`` (m/s) with this controller's parameters."""
         c = self.config
         return flacco_magnitude(d, c.v_max, c.rho, c.alpha)
 
-    def _magnitude_into(self, d: FloatArray, out: FloatArray) -> FloatArray:
-        """``v(d)`` into ``out`` (same shape), without temporaries or warnings."""
-        c = self.config
-        np.multiply(d, 2.0 * c.alpha / c.rho, out=out)
-        out -= c.alpha
-        np.minimum(out, 700.0, out=out)  # exp(700) is finite: v is then ~0, not a warning
-        np.exp(out, out=out)
-        out += 1.0
-        np.divide(c.v_max, out, out=out)
-        np.copyto(out, 0.0, where=d >= c.rho)
-        return out
+    def _warm_up(self) -> None:
+        """Compile (or load from the cache) the kernels before the first cycle."""
+        b, c, ik = self.body, self.config, self.ik
+        prox = Proximity(b.n, 1)
+        _body_bounds(
+            prox.distance,
+            self._fixed_inf,
+            self._ee,
+            c.rho,
+            c.alpha,
+            c.v_max,
+            prox.normal,
+            prox.point,
+            b.joint_jacobians,
+            b.column_mask,
+            self._vj,
+            c.sign_tolerance,
+            self._d,
+            self._rows,
+            self._cand,
+            self.lo,
+            self.hi,
+        )
+        zc, d2 = b.last_projection
+        _repulsion(
+            self._ee,
+            zc,
+            d2,
+            b.feature_rows(d2.shape[1]),
+            b.center,
+            b.axis,
+            b.radius,
+            c.rho,
+            c.alpha,
+            c.v_max,
+            self.repulsion,
+            self._xd,
+        )
+        box = ik.box
+        flacco_start(
+            self._q0,
+            box.table,
+            box.inv_period,
+            box.bounds,
+            self.lo,
+            self.hi,
+            self._xd,
+            self._xd,
+            self.repulsion,
+        )
+        for m in (3, 6):
+            flacco_command(
+                np.zeros((m, b.nv)),
+                self._xd[:m],
+                self._q0,
+                ik.q_mid,
+                ik.null_scale,
+                ik.lambda0,
+                ik.w0,
+                self.lo,
+                self.hi,
+                self._q0,
+                *ik.scratch[m],
+                self._out,
+            )
+        for buf in (self.lo, self.hi, self.repulsion, self._xd, self._q0, self._d, box.bounds):
+            buf[...] = 0.0
 
     def compute(
         self,
@@ -149,32 +208,45 @@ class FlaccoController:
         ik = self.ik
         J = ik.task_jacobian(kin, task)
         m = len(J)
-        ik.box.update(q)
-        lo, hi = self.lo, self.hi
-        lo[:] = ik.box.lo
-        hi[:] = ik.box.hi
+        box = ik.box
         xd = self._xd[:m]
-        xd[:] = task.xdot[:m]
-        self.repulsion[:] = 0.0
+        flacco_start(
+            q,
+            box.table,
+            box.inv_period,
+            box.bounds,
+            self.lo,
+            self.hi,
+            task.xdot,
+            xd,
+            self.repulsion,
+        )
         self.min_distance = None
         self.active_constraints = 0
         if cloud.n > 0:
             self._avoidance(kin, cloud, xd)
-        q0 = ik.null_space_velocity(q, self._q0)
-        np.minimum(q0, hi, out=q0)
-        np.maximum(q0, lo, out=q0)
-        # SNS, first pass: all joints free (this is the IK with the bounded secondary task)
-        if not ik.solve_task(J, xd, q0, out):
+        status, ik.manipulability, ik.damping, scale, saturated = flacco_command(
+            J,
+            xd,
+            q,
+            ik.q_mid,
+            ik.null_scale,
+            ik.lambda0,
+            ik.w0,
+            self.lo,
+            self.hi,
+            self._q0,
+            *ik.scratch[m],
+            out,
+        )
+        if status == SOLVE_FAILED:
             out[:] = 0.0
             self.fallbacks += 1
             return ControlStatus.FALLBACK_STOP
-        if (out <= hi + SNS_TOLERANCE).all() and (out >= lo - SNS_TOLERANCE).all():
-            np.minimum(out, hi, out=out)
-            np.maximum(out, lo, out=out)
-            self.task_scale, self.saturated = 1.0, 0
-            return ControlStatus.OK
-        self.task_scale, self.saturated = sns(J, xd, q0, lo, hi, ik.damping, out)
-        if not np.isfinite(out).all():
+        if status == SINGULAR:
+            raise np.linalg.LinAlgError("Singular matrix")
+        self.task_scale, self.saturated = scale, saturated
+        if status == NOT_FINITE:
             out[:] = 0.0
             self.fallbacks += 1
             return ControlStatus.FALLBACK_STOP
@@ -186,59 +258,204 @@ class FlaccoController:
         body.update(kin)
         points = cloud.points[: cloud.n]
         prox = body.closest(points, 1)
-        d = self._d
-        np.add(prox.distance[:, 0], self._fixed_inf, out=d)
-        dmin = float(d.min())
+        n_near, dmin, ee_near = _body_bounds(
+            prox.distance,
+            self._fixed_inf,
+            self._ee,
+            cfg.rho,
+            cfg.alpha,
+            cfg.v_max,
+            prox.normal,
+            prox.point,
+            body.joint_jacobians,
+            body.column_mask,
+            self._vj,
+            cfg.sign_tolerance,
+            self._d,
+            self._rows,
+            self._cand,
+            self.lo,
+            self.hi,
+        )
         self.min_distance = dmin if dmin < np.inf else None
-        near = d < cfg.rho
-        n_near = int(np.count_nonzero(near))
         self.active_constraints = n_near
-        if n_near == 0:
-            return
-        # body: joint-velocity bounds (Eqs. 8-10 with J^T): r = v(d)/V_max, s = J^T n r
-        risk = self._magnitude_into(d, self._risk)
-        risk *= 1.0 / cfg.v_max
-        rows = body.approach_rows(prox.normal[:, 0], prox.point[:, 0], body.column_mask, self._rows)
-        bound = self._bound
-        np.multiply(self._vj, 1.0 - risk[:, None], out=bound)  # V_i (1 - r), inf when far
-        bound[~near] = np.inf
-        tol = cfg.sign_tolerance
-        np.minimum(self.hi, np.where(rows > tol, bound, np.inf).min(axis=0), out=self.hi)
-        np.maximum(self.lo, -np.where(rows < -tol, bound, np.inf).min(axis=0), out=self.lo)
-        if near[self._ee].any():
-            self._repulsion(points)
-            xd[:3] += self.repulsion
+        if ee_near:
+            self._repulsion(points, xd)
 
-    def _repulsion(self, points: FloatArray) -> None:
+    def _repulsion(self, points: FloatArray, xd: FloatArray) -> None:
         """Set :attr:`repulsion` from the points within rho of the end-effector capsules.
 
         Direction: ``-sum v(d_o) n_o`` over the EE capsules and their points (``n_o`` toward the
         point), i.e. away from the obstacles; magnitude: ``v`` of the nearest point. Uses the
         body model's projection from :meth:`BodyModel.closest` (one point per capsule leaves it
-        intact).
+        intact). The repulsion is added to ``xd[:3]``.
         """
-        body, ee = self.body, self._ee
+        body, cfg = self.body, self.config
         zc, d2 = body.last_projection
-        N = len(points)
-        r = np.sqrt(np.maximum(d2[ee], 1e-18))  # (n_ee, N) to the segments
-        d = r - body.radius[ee][:, None]
-        wts = self._rep_w[: 2 * len(ee) * N].reshape(len(ee), 2, N)
-        v = self._magnitude_into(d, wts[:, 0])
-        vmag = float(v.max())  # the nearest point has the largest v
-        if vmag <= 0.0:
-            return
-        v /= r  # v / |o - c| turns o - c into the unit normal
-        np.multiply(v, zc[ee], out=wts[:, 1])
-        sums = np.matmul(wts.reshape(2 * len(ee), N), body.feature_rows(N)[:4].T).reshape(
-            len(ee), 2, 4
+        _repulsion(
+            self._ee,
+            zc,
+            d2,
+            body.feature_rows(len(points)),
+            body.center,
+            body.axis,
+            body.radius,
+            cfg.rho,
+            cfg.alpha,
+            cfg.v_max,
+            self.repulsion,
+            xd,
         )
-        # sum v n = S1 - S0 m - Sz u per capsule, summed over the EE capsules
-        total = (
-            sums[:, 0, :3] - sums[:, 0, 3:4] * body.center[ee] - sums[:, 1, 3:4] * body.axis[ee]
-        ).sum(axis=0)
-        size = float(np.linalg.norm(total))
-        if size > 1e-12:
-            np.multiply(total, -vmag / size, out=self.repulsion)
+
+
+# -- compiled kernels ----------------------------------------------------------------------------
+
+
+@kernel
+def _magnitude(d: float, rho: float, alpha: float, v_max: float) -> float:
+    """``v(d)``: ``V/(1 + exp((2 d/rho - 1) alpha))``, 0 for ``d >= rho`` (exp capped at 700)."""
+    if d >= rho:
+        return 0.0
+    x = d * (2.0 * alpha / rho) - alpha
+    return float(v_max / (1.0 + math.exp(min(x, 700.0))))
+
+
+@kernel
+def _body_bounds(
+    distance: FloatArray,
+    fixed_inf: FloatArray,
+    ee: IntArray,
+    rho: float,
+    alpha: float,
+    v_max: float,
+    normal: FloatArray,
+    point: FloatArray,
+    jac: FloatArray,
+    mask: FloatArray,
+    vj: FloatArray,
+    tol: float,
+    d: FloatArray,
+    rows: FloatArray,
+    cand: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+) -> tuple[int, float, bool]:
+    """Eqs. 8-10: tighten ``lo``/``hi`` by every movable capsule's nearest point within rho.
+
+    ``distance``, ``normal``, ``point`` are the :class:`Proximity` arrays of ``closest(., 1)``;
+    ``d``, ``rows`` (the approach rows ``n^T J_c`` of the capsules within rho) and ``cand``
+    (2, nv) are scratch. Returns (capsules within rho, smallest movable distance, an EE capsule
+    is within rho).
+    """
+    n_near = 0
+    dmin = math.inf
+    for i in range(d.shape[0]):
+        di = distance[i, 0] + fixed_inf[i]
+        d[i] = di
+        if di < dmin:
+            dmin = di
+        if di < rho:
+            n_near += 1
+    ee_near = False
+    for e in range(ee.shape[0]):
+        if d[ee[e]] < rho:
+            ee_near = True
+    if n_near == 0:
+        return n_near, dmin, ee_near
+    nv = lo.shape[0]
+    for c in range(nv):
+        cand[0, c] = math.inf  # tightest bound of the joints that approach some point
+        cand[1, c] = math.inf  # ... and of those that approach it moving negatively
+    for i in range(d.shape[0]):
+        if not d[i] < rho:
+            continue
+        risk = _magnitude(d[i], rho, alpha, v_max) * (1.0 / v_max)  # r = v(d)/V_max
+        nx, ny, nz = normal[i, 0, 0], normal[i, 0, 1], normal[i, 0, 2]
+        cx, cy, cz = point[i, 0, 0], point[i, 0, 1], point[i, 0, 2]
+        w3 = cy * nz - cz * ny
+        w4 = cz * nx - cx * nz
+        w5 = cx * ny - cy * nx
+        for c in range(nv):
+            s = (
+                nx * jac[0, c]
+                + ny * jac[1, c]
+                + nz * jac[2, c]
+                + w3 * jac[3, c]
+                + w4 * jac[4, c]
+                + w5 * jac[5, c]
+            ) * mask[i, c]
+            rows[i, c] = s
+            bound = vj[c] * (1.0 - risk)  # V_i (1 - r)
+            if s > tol and bound < cand[0, c]:
+                cand[0, c] = bound
+            if s < -tol and bound < cand[1, c]:
+                cand[1, c] = bound
+    for c in range(nv):
+        if cand[0, c] < hi[c]:
+            hi[c] = cand[0, c]
+        if -cand[1, c] > lo[c]:
+            lo[c] = -cand[1, c]
+    return n_near, dmin, ee_near
+
+
+@kernel
+def _repulsion(
+    ee: IntArray,
+    zc: FloatArray,
+    d2: FloatArray,
+    feat: FloatArray,
+    center: FloatArray,
+    axis: FloatArray,
+    radius: FloatArray,
+    rho: float,
+    alpha: float,
+    v_max: float,
+    repulsion: FloatArray,
+    xd: FloatArray,
+) -> None:
+    """The EE repulsion from the body's last projection ``zc``, ``d2`` and point features.
+
+    Per EE capsule, with ``v' = v(d_o)/r_o``: ``S1 - S0 m - Sz u`` (``S0 = sum v'``,
+    ``S1 = sum v' o``, ``Sz = sum v' zc``) is ``sum v n_o``; the sum over the capsules, scaled
+    to the largest ``v`` and reversed, is the repulsion, also added to ``xd[:3]``.
+    """
+    vmag = 0.0
+    tx = 0.0
+    ty = 0.0
+    tz = 0.0
+    for e in range(ee.shape[0]):
+        i = ee[e]
+        s0 = 0.0
+        s1x = 0.0
+        s1y = 0.0
+        s1z = 0.0
+        sz = 0.0
+        for j in range(d2.shape[1]):
+            r = math.sqrt(max(d2[i, j], 1e-18))  # to the segment
+            v = _magnitude(r - radius[i], rho, alpha, v_max)
+            if v == 0.0:
+                continue
+            if v > vmag:
+                vmag = v  # the nearest point has the largest v
+            v /= r  # v / |o - c| turns o - c into the unit normal
+            s0 += v
+            s1x += v * feat[0, j]
+            s1y += v * feat[1, j]
+            s1z += v * feat[2, j]
+            sz += v * zc[i, j]
+        tx += s1x - s0 * center[i, 0] - sz * axis[i, 0]
+        ty += s1y - s0 * center[i, 1] - sz * axis[i, 1]
+        tz += s1z - s0 * center[i, 2] - sz * axis[i, 2]
+    if vmag <= 0.0:
+        return
+    size = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if size > 1e-12:
+        k = -vmag / size
+        repulsion[0] = tx * k
+        repulsion[1] = ty * k
+        repulsion[2] = tz * k
+    for i in range(3):
+        xd[i] += repulsion[i]
 
 
 def sns(
@@ -270,65 +487,11 @@ def sns(
     Returns:
         The task scale ``s`` in [0, 1] and the number of saturated joints.
 
+    Raises:
+        numpy.linalg.LinAlgError: a damped system ``JW (JW)^T + damping I`` is singular.
+
     """
-    m, n = J.shape
-    W = np.ones(n)
-    qn = np.clip(q_null, lo, hi)
-    best = (0.0, W.copy(), qn.copy())
-    eye = np.eye(m) * damping
-    scale, saturated = 1.0, 0
-    for _ in range(n + 1):
-        a, b = _sns_parts(J, W, xd, qn, eye)
-        qd = a + b
-        over = qd > hi + SNS_TOLERANCE
-        under = qd < lo - SNS_TOLERANCE
-        if not (over.any() or under.any()):
-            out[:] = qd
-            break
-        s, j = _task_scale(a, b, lo, hi)
-        if s > best[0]:
-            best = (s, W.copy(), qn.copy())
-        W[j] = 0.0
-        qn[j] = hi[j] if qd[j] > hi[j] else lo[j]
-        saturated += 1
-        if int(W.sum()) < m:
-            scale, Wb, qnb = best
-            a, b = _sns_parts(J, Wb, xd, qnb, eye)
-            out[:] = scale * a + b
-            saturated = int(n - Wb.sum())
-            break
-    else:  # pragma: no cover - n + 1 passes always end in one of the branches above
-        out[:] = 0.0
-        scale = 0.0
-    np.clip(out, lo, hi, out=out)
+    status, scale, saturated = _sns(J, xd, q_null, lo, hi, float(damping), out)
+    if status != 0:
+        raise np.linalg.LinAlgError("Singular matrix")
     return scale, saturated
-
-
-def _sns_parts(
-    J: FloatArray, W: FloatArray, xd: FloatArray, qn: FloatArray, eye: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """Return ``a = (JW)# xd`` and ``b = qn - (JW)# J qn`` (so ``qdot = s a + b``)."""
-    JW = J * W
-    rhs = np.stack([xd, J @ qn], axis=1)
-    y = np.linalg.solve(JW @ JW.T + eye, rhs)
-    p = JW.T @ y
-    return p[:, 0], qn - p[:, 1]
-
-
-def _task_scale(a: FloatArray, b: FloatArray, lo: FloatArray, hi: FloatArray) -> tuple[float, int]:
-    """Largest ``s`` in [0, 1] with ``lo <= s a + b <= hi``, and the most critical joint."""
-    smin_b = lo - b
-    smax_b = hi - b
-    with np.errstate(divide="ignore", invalid="ignore"):
-        pos = a > 1e-12
-        neg = a < -1e-12
-        upper = np.where(pos, smax_b / a, np.where(neg, smin_b / a, np.inf))
-        lower = np.where(pos, smin_b / a, np.where(neg, smax_b / a, -np.inf))
-    j = int(np.argmin(upper))
-    s_max = float(upper[j])
-    s_min = float(lower.max())
-    if s_min > s_max or s_max < 0.0 or s_min > 1.0:
-        # no scale fits: saturate the joint that violates most
-        viol = np.maximum(b + a - hi, lo - b - a)
-        return 0.0, int(np.argmax(viol))
-    return min(s_max, 1.0), j

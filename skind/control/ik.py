@@ -4,7 +4,8 @@
 ``qdot = qdot0 + J^T (J J^T + lambda I)^-1 (xdot - J qdot0)`` (one solve). The damping is
 ``lambda = lambda0 (1 - w/w0)^2`` when the manipulability ``w = sqrt(det(J J^T))`` is below
 ``w0``, else 0, plus a 1e-12 floor that only keeps the solve defined at an exact singularity
-with ``lambda0 = 0``. ``qdot0 = -k grad H`` with the joint-range cost
+with ``lambda0 = 0`` (the solve, the centring and the box are one compiled kernel,
+:func:`skind.control.kernels.ik_command`). ``qdot0 = -k grad H`` with the joint-range cost
 ``H = 1/(2n) sum(((q_i - qmid_i)/(q_max_i - q_min_i))^2)``: ``k > 0`` moves away from the limits
 (the seed's listing adds the gradient, which drives toward them). ``J`` is the 3x7 position
 Jacobian of the tool for a position-only task, else its 6x7 Jacobian (base-frame axes). The
@@ -13,21 +14,17 @@ result is brought into the :class:`JointVelocityBox`.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from skind.config import IkConfig, JointLimits
 from skind.control.base import ControlStatus, JointVelocityBox
 from skind.control.body import BodyModel
+from skind.control.kernels import LAMBDA_FLOOR as LAMBDA_FLOOR
+from skind.control.kernels import ik_command, solve_damped
 from skind.control.params import JointBoxConfig
 from skind.control.task import TaskRef
 from skind.kinematics import Kinematics
 from skind.types import FloatArray, ObstacleCloud
-
-#: damping floor: keeps ``J J^T + lambda I`` invertible at an exact singularity when lambda0 = 0,
-#: small enough that the null-space leakage ``|J N qdot0|`` stays far below 1e-9.
-LAMBDA_FLOOR = 1e-12
 
 
 class IkController:
@@ -44,6 +41,8 @@ class IkController:
         jacobian: (m, 7) task Jacobian of the last call (m = 3 or 6), base-frame axes.
         manipulability: ``sqrt(det(J J^T))`` of the last call.
         damping: lambda of the last call.
+        null_scale: (7,) ``qdot0 = null_scale (q - q_mid)``.
+        scratch: per task size m, the (m, m) and (m,) buffers of the solve.
 
     """
 
@@ -69,12 +68,10 @@ class IkController:
         n = len(q_min)
         self.q_mid = 0.5 * (q_min + q_max)
         # qdot0 = -k dH/dq = -k (q - qmid) / (n (q_max - q_min)^2)
-        self._null_scale = -self.null_gain / (n * (q_max - q_min) ** 2)
+        self.null_scale = -self.null_gain / (n * (q_max - q_min) ** 2)
         self._J6 = np.zeros((6, n))
         self._jt = {3: self._J6[:3], 6: self._J6}
-        self._jjt = {3: np.zeros((3, 3)), 6: np.zeros((6, 6))}
-        self._res = {3: np.zeros(3), 6: np.zeros(6)}
-        self._y = {3: np.zeros(3), 6: np.zeros(6)}
+        self.scratch = {m: (np.zeros((m, m)), np.zeros(m)) for m in (3, 6)}
         self._q0 = np.zeros(n)
         self.jacobian: FloatArray = self._J6[:3]
         self.manipulability = 0.0
@@ -82,11 +79,33 @@ class IkController:
         self.fallbacks = 0
         self.min_distance: float | None = None
         self.active_constraints = 0
+        self._warm_up(n)
+
+    def _warm_up(self, n: int) -> None:
+        """Compile (or load from the cache) the kernels before the first cycle."""
+        out, xdot = np.zeros(n), np.zeros(6)
+        for m in (3, 6):
+            ik_command(
+                self._jt[m],
+                xdot[:m],
+                self.q_mid,
+                self.q_mid,
+                self.null_scale,
+                self.lambda0,
+                self.w0,
+                self.box.table,
+                self.box.inv_period,
+                self.box.bounds,
+                self._q0,
+                *self.scratch[m],
+                out,
+            )
+        self.box.bounds[:] = 0.0
 
     def null_space_velocity(self, q: FloatArray, out: FloatArray) -> FloatArray:
         """``qdot0 = -k grad H`` (rad/s) at ``q``: the joint-centering preference."""
         np.subtract(q, self.q_mid, out=out)
-        out *= self._null_scale
+        out *= self.null_scale
         return out
 
     def task_jacobian(self, kin: Kinematics, task: TaskRef) -> FloatArray:
@@ -104,58 +123,10 @@ class IkController:
         :attr:`damping` from ``J``; returns False if the result is not finite.
         """
         m = len(J)
-        r = self._res[m]
-        np.dot(J, q_null, out=r)
-        np.subtract(xdot, r, out=r)
-        A = self._jjt[m]
-        np.dot(J, J.T, out=A)
-        y = self._y[m]
-        if not self._solve(A, r, y):
-            return False
-        np.dot(J.T, y, out=out)
-        out += q_null
-        return math.isfinite(np.add.reduce(out))
-
-    def _damping(self, w: float) -> float:
-        """Lambda for manipulability ``w``, including the floor."""
-        lam = self.lambda0 * (1.0 - w / self.w0) ** 2 if w < self.w0 else 0.0
-        return lam + LAMBDA_FLOOR
-
-    def _solve(self, A: FloatArray, r: FloatArray, y: FloatArray) -> bool:
-        """``y = (A + lambda I)^-1 r`` for ``A = J J^T``; sets manipulability and damping.
-
-        The 3x3 case (position task, the common one) uses the symmetric adjugate in Python
-        floats, several times cheaper than a LAPACK call through numpy at this size.
-        """
-        if len(r) == 3:
-            a, b, c, _, d, e, _, _, f = A.ravel().tolist()
-            det = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
-            w = math.sqrt(det) if det > 0.0 else 0.0
-            lam = self._damping(w)
-            a += lam
-            d += lam
-            f += lam
-            c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
-            c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
-            det = a * c00 + b * c01 + c * c02
-            self.manipulability, self.damping = w, lam
-            if not det > 0.0:
-                return False
-            r0, r1, r2 = r.tolist()
-            inv = 1.0 / det
-            y[0] = (c00 * r0 + c01 * r1 + c02 * r2) * inv
-            y[1] = (c01 * r0 + c11 * r1 + c12 * r2) * inv
-            y[2] = (c02 * r0 + c12 * r1 + c22 * r2) * inv
-            return True
-        w = math.sqrt(max(float(np.linalg.det(A)), 0.0))
-        lam = self._damping(w)
-        self.manipulability, self.damping = w, lam
-        A.reshape(-1)[:: len(r) + 1] += lam
-        try:
-            y[:] = np.linalg.solve(A, r)
-        except np.linalg.LinAlgError:
-            return False
-        return True
+        ok, self.manipulability, self.damping = solve_damped(
+            J, xdot, q_null, self.lambda0, self.w0, *self.scratch[m], out
+        )
+        return ok
 
     def compute(
         self,
@@ -168,13 +139,27 @@ class IkController:
     ) -> ControlStatus:
         """Write the IK joint velocity (rad/s) into ``out``; see :class:`Controller`."""
         J = self.task_jacobian(kin, task)
-        q0 = self.null_space_velocity(q, self._q0)
-        if not self.solve_task(J, task.xdot[: len(J)], q0, out):
+        m = len(J)
+        box = self.box
+        ok, self.manipulability, self.damping = ik_command(
+            J,
+            task.xdot,
+            q,
+            self.q_mid,
+            self.null_scale,
+            self.lambda0,
+            self.w0,
+            box.table,
+            box.inv_period,
+            box.bounds,
+            self._q0,
+            *self.scratch[m],
+            out,
+        )
+        if not ok:
             out[:] = 0.0
             self.fallbacks += 1
             return ControlStatus.FALLBACK_STOP
-        self.box.update(q)
-        self.box.saturate(out)
         if self.body is not None:
             self.body.update(kin)
             self.min_distance = min_capsule_distance(self.body, cloud, self._near)

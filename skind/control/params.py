@@ -83,6 +83,15 @@ class QpConfig(Model):
     d_influence: PositiveFloat = 0.30
     #: safety distance d_s (m, capsule surface to obstacle point) the damper never lets d cross.
     d_safe: PositiveFloat = 0.05
+    #: headway (s): an obstacle approaching at v m/s is kept d_safe + headway * v away (the
+    #: damper's equilibrium distance grows with the approach speed).
+    headway: float = Field(default=0.06, ge=0.0, le=0.5)
+    #: hold time (s) of a capsule's obstacle approach rate when the estimate drops out (it
+    #: decays with this time constant); 0 uses each cycle's estimate alone.
+    rate_hold_s: float = Field(default=0.4, ge=0.0, le=2.0)
+    #: approach rates slower than this (m/s) are not held (range noise: 2 mm over a 20 ms
+    #: reading period is 0.14 m/s before smoothing).
+    rate_floor: float = Field(default=0.3, ge=0.0)
     #: damper gain xi (m/s): allowed approach speed is xi (d - d_s) / (d_i - d_s).
     xi: PositiveFloat = 1.0
     #: smoothing length L (m) of the soft-minimum distance of a capsule to the cloud; the soft

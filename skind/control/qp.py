@@ -45,6 +45,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import NDArray
 from proxsuite import proxqp
 
 from skind.config import IkConfig, JointLimits
@@ -54,14 +55,181 @@ from skind.control.ik import IkController
 from skind.control.params import BodyConfig, JointBoxConfig, QpConfig
 from skind.control.task import TaskRef
 from skind.errors import ConfigError, SolverError
+from skind.jit import kernel
 from skind.kinematics import Kinematics
 from skind.types import FloatArray, ObstacleCloud
+
+BoolArray = NDArray[np.bool_]
 
 _SOLVED = proxqp.QPSolverOutput.PROXQP_SOLVED
 
 #: approach speed (m/s per unit row) a relaxed (holding) row still allows, so that
 #: ``qdot = 0`` is strictly feasible.
 RELAX_FLOOR = 1e-4
+
+
+@kernel
+def _dampers(
+    distance: FloatArray,
+    nearest: FloatArray,
+    wrench: FloatArray,
+    rate: FloatArray,
+    fixed_inf: FloatArray,
+    jac: FloatArray,
+    mask: FloatArray,
+    nominal: FloatArray,
+    d_influence: float,
+    d_safe: float,
+    gain: float,
+    held: FloatArray,
+    decay: float,
+    rate_floor: float,
+    headway_gain: float,
+    eff: FloatArray,
+    inactive: BoolArray,
+    C: FloatArray,
+    u: FloatArray,
+    viol: FloatArray,
+) -> tuple[int, float, float]:
+    """The damper rows ``C``, bounds ``u`` and the nominal command's violations ``viol``.
+
+    The approach rate of capsule i (m/s, <= 0) is ``eff[i] = min(rate[i], held[i], 0)``:
+    ``held`` latches approaches faster than ``rate_floor`` and decays by ``decay`` per cycle,
+    so a rate that drops out (a new or remembered point has no velocity estimate) is not lost
+    at once; receding estimates never loosen a row. The bound is
+    ``u = gain (d - d_s) + eff + headway_gain * held``: obstacles approaching faster than the
+    noise floor are kept ``headway * speed`` farther away.
+
+    Returns (active rows, smallest movable-capsule distance, largest violation). Rows beyond
+    ``d_influence`` are ``inactive`` (bound ``+inf``, held rate reset); with no active row,
+    ``C``, ``u`` and ``viol`` are left as they are and the largest violation is ``-inf``.
+    """
+    n_active = 0
+    dmin = math.inf
+    for i in range(distance.shape[0]):
+        off = distance[i] >= d_influence
+        inactive[i] = off
+        r = rate[i]
+        h = held[i] * decay
+        if r < -rate_floor and r < h:
+            h = r
+        if off:
+            h = 0.0
+        held[i] = h
+        e = h if h < r else r
+        eff[i] = e if e < 0.0 else 0.0
+        if not off:
+            n_active += 1
+        dn = nearest[i] + fixed_inf[i]
+        if dn < dmin:
+            dmin = dn
+    worst = -math.inf
+    if n_active == 0:
+        return n_active, dmin, worst
+    nv = C.shape[1]
+    for i in range(distance.shape[0]):
+        # u = xi (d - d_s)/(d_i - d_s) + n^T v_o (+ the headway term)
+        ui = (
+            math.inf
+            if inactive[i]
+            else (distance[i] - d_safe) * gain + eff[i] + headway_gain * held[i]
+        )
+        u[i] = ui
+        acc = 0.0
+        for c in range(nv):
+            row = 0.0
+            for k in range(6):
+                row += wrench[i, k] * jac[k, c]
+            row *= mask[i, c]
+            C[i, c] = row
+            acc += row * nominal[c]
+        v = acc - ui
+        viol[i] = v
+        if v > worst or v != v:
+            worst = v
+    return n_active, dmin, worst
+
+
+@kernel
+def _unit_rows(
+    C: FloatArray,
+    u: FloatArray,
+    inactive: BoolArray,
+    norm: FloatArray,
+    dead: BoolArray,
+    J: FloatArray,
+    task_weight: float,
+    regularization: float,
+    nominal: FloatArray,
+    H: FloatArray,
+    g: FloatArray,
+) -> None:
+    """Unit damper rows (inactive rows zeroed, dead ones dropped) and the cost ``H``, ``g``."""
+    nv = C.shape[1]
+    for i in range(C.shape[0]):
+        s = 0.0
+        for c in range(nv):
+            if inactive[i]:
+                C[i, c] = 0.0
+            s += C[i, c] * C[i, c]
+        nrm = math.sqrt(s)
+        off = nrm < 1e-6  # n^T J_c = 0: no joint can act on the row, it demands nothing
+        dead[i] = off
+        if off:
+            nrm = 1.0
+            u[i] = math.inf
+        norm[i] = nrm
+        for c in range(nv):
+            C[i, c] /= nrm
+        u[i] /= nrm
+    for a in range(nv):
+        for b in range(nv):
+            acc = 0.0
+            for k in range(J.shape[0]):
+                acc += J[k, a] * J[k, b]
+            H[a, b] = acc * task_weight
+        H[a, a] += regularization
+    for a in range(nv):
+        acc = 0.0
+        for b in range(nv):
+            acc += H[a, b] * nominal[b]
+        g[a] = -acc
+
+
+@kernel
+def _check(
+    x: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    C: FloatArray,
+    u: FloatArray,
+    norm: FloatArray,
+    viol: FloatArray,
+    out: FloatArray,
+) -> tuple[bool, float]:
+    """``out = clip(x, lo, hi)`` when ``x`` is finite; (finite, largest row violation in m/s)."""
+    total = 0.0
+    for c in range(x.shape[0]):
+        total += x[c]
+    if not math.isfinite(total):
+        return False, math.inf
+    for c in range(x.shape[0]):
+        v = x[c]
+        if v > hi[c]:
+            v = hi[c]
+        if v < lo[c]:
+            v = lo[c]
+        out[c] = v
+    worst = -math.inf
+    for i in range(C.shape[0]):
+        acc = 0.0
+        for c in range(C.shape[1]):
+            acc += C[i, c] * out[c]
+        v = (acc - u[i]) * norm[i]  # back to m/s
+        viol[i] = v
+        if v > worst or v != v:
+            worst = v
+    return True, worst
 
 
 class QpController:
@@ -119,8 +287,11 @@ class QpController:
         #: damper rows: one per capsule (those of fixed capsules stay inactive)
         self.n_in = self.body.n
         self._gain = cfg.xi / (cfg.d_influence - cfg.d_safe)
+        # per capsule, the latched approach rate (m/s, <= 0) and this cycle's effective one
+        self._held = np.zeros(self.n_in)
+        self._eff = np.zeros(self.n_in)
+        self._rate_decay = math.exp(-period / cfg.rate_hold_s) if cfg.rate_hold_s > 0 else 0.0
         self._fixed_inf = np.where(self.body.movable, 0.0, np.inf)
-        self._dfirst = np.zeros(self.body.n)
         self._C = np.zeros((self.n_in, nv))
         self._u = np.zeros(self.n_in)
         self._viol = np.zeros(self.n_in)
@@ -128,7 +299,6 @@ class QpController:
         self._inactive = np.zeros(self.n_in, dtype=bool)
         self._dead = np.zeros(self.n_in, dtype=bool)
         self._H = np.zeros((nv, nv))
-        self._Hdiag = self._H.reshape(-1)[:: nv + 1]
         self._g = np.zeros(nv)
         self.nominal = np.zeros(nv)
         self._solver = proxqp.dense.QP(nv, 0, self.n_in, True, proxqp.dense.HessianType.Dense)
@@ -160,6 +330,60 @@ class QpController:
         self.min_distance: float | None = None
         self.active_constraints = 0
         self.last_error: SolverError | None = None
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile (or load from the cache) the kernels before the first cycle."""
+        body, soft, cfg, nv = self.body, self.body.soft, self.config, self.body.nv
+        x = np.zeros(nv)
+        _dampers(
+            soft.distance,
+            soft.nearest,
+            soft.wrench,
+            soft.rate,
+            self._fixed_inf,
+            body.joint_jacobians,
+            body.column_mask,
+            x,
+            cfg.d_influence,
+            cfg.d_safe,
+            self._gain,
+            self._held,
+            self._rate_decay,
+            cfg.rate_floor,
+            self._gain * cfg.headway,
+            self._eff,
+            self._inactive,
+            self._C,
+            self._u,
+            self._viol,
+        )
+        for m in (3, 6):
+            J = np.zeros((6, nv))[:m]
+            _unit_rows(
+                self._C,
+                self._u,
+                self._inactive,
+                self._norm,
+                self._dead,
+                J,
+                1.0,
+                1.0,
+                x,
+                self._H,
+                self._g,
+            )
+        _check(x, x, x, self._C, self._u, self._norm, self._viol, x)
+        self._C[:] = 0.0
+        self._u[:] = 0.0
+        self._viol[:] = 0.0
+        self._norm[:] = 1.0
+        self._inactive[:] = False
+        self._held[:] = 0.0
+        self._eff[:] = 0.0
+        self._dead[:] = False
+        self._H[:] = 0.0
+        self._g[:] = 0.0
 
     def compute(
         self,
@@ -178,59 +402,62 @@ class QpController:
         N = cloud.n
         if N == 0:
             self.min_distance = None
+            self._held[:] = 0.0  # no points, no obstacle to remember a speed of
             out[:] = nominal
             return ControlStatus.OK
         body, cfg = self.body, self.config
         body.update(kin)
-        vel = cloud.velocities[:N]
+        # velocities all zero give rate 0, as None would
         soft = body.soft_closest(
-            cloud.points[:N], cfg.smoothing, vel if vel.any() else None, cfg.d_influence
+            cloud.points[:N], cfg.smoothing, cloud.velocities[:N], cfg.d_influence
         )
-        d = soft.distance  # +inf for capsules fixed to the base or beyond d_i
-        inactive = self._inactive
-        np.greater_equal(d, cfg.d_influence, out=inactive)
-        n_active = self.n_in - int(np.count_nonzero(inactive))
+        n_active, dmin, worst = _dampers(
+            soft.distance,  # +inf for capsules fixed to the base or beyond d_i
+            soft.nearest,
+            soft.wrench,
+            soft.rate,
+            self._fixed_inf,
+            body.joint_jacobians,
+            body.column_mask,
+            nominal,
+            cfg.d_influence,
+            cfg.d_safe,
+            self._gain,
+            self._held,
+            self._rate_decay,
+            cfg.rate_floor,
+            self._gain * cfg.headway,
+            self._eff,
+            self._inactive,
+            self._C,
+            self._u,
+            self._viol,
+        )
         self.active_constraints = n_active
-        np.add(soft.nearest, self._fixed_inf, out=self._dfirst)
-        dmin = float(self._dfirst.min())
         self.min_distance = dmin if dmin < np.inf else None
-        if n_active == 0:
-            out[:] = nominal
-            return ControlStatus.OK
-        C, u = self._C, self._u
-        body.jacobian_rows(soft.wrench, body.column_mask, C)
-        # u = xi (d - d_s)/(d_i - d_s) + n^T v_o
-        np.subtract(d, cfg.d_safe, out=u)
-        u *= self._gain
-        u += soft.rate
-        np.copyto(u, np.inf, where=inactive)
-        viol = self._viol
-        np.dot(C, nominal, out=viol)
-        viol -= u
-        if not viol.max() > 0.0:
+        if n_active == 0 or not worst > 0.0:
             out[:] = nominal
             return ControlStatus.OK
         return self._solve(out)
 
     def _solve(self, out: FloatArray) -> ControlStatus:
         """Solve the QP (rows and bounds already in ``_C``, ``_u``); write ``out``."""
-        cfg, C, u, H, norm = self.config, self._C, self._u, self._H, self._norm
+        cfg, C, u, H = self.config, self._C, self._u, self._H
         # unit rows (an equivalent problem, better conditioned); a row no joint can act on
         # (n^T J_c = 0) can demand nothing and is dropped
-        C[self._inactive] = 0.0
-        np.einsum("ij,ij->i", C, C, out=norm)
-        np.sqrt(norm, out=norm)
-        dead = np.less(norm, 1e-6, out=self._dead)
-        np.copyto(norm, 1.0, where=dead)
-        np.copyto(u, np.inf, where=dead)
-        C /= norm[:, None]
-        u /= norm
-        J = self.ik.jacobian
-        np.dot(J.T, J, out=H)
-        H *= cfg.task_weight
-        self._Hdiag += cfg.regularization
-        np.dot(H, self.nominal, out=self._g)
-        np.negative(self._g, out=self._g)
+        _unit_rows(
+            C,
+            u,
+            self._inactive,
+            self._norm,
+            self._dead,
+            self.ik.jacobian,
+            cfg.task_weight,
+            cfg.regularization,
+            self.nominal,
+            H,
+            self._g,
+        )
         box = self.ik.box
         solver = self._solver
         solver.update(H=H, g=self._g, C=C, u=u, l_box=box.lo, u_box=box.hi)
@@ -275,17 +502,9 @@ class QpController:
         res = self._solver.results
         if res.info.status != _SOLVED:
             return False
-        x = res.x
-        if not math.isfinite(np.add.reduce(x)):
-            return False
         box = self.ik.box
-        np.minimum(x, box.hi, out=out)
-        np.maximum(out, box.lo, out=out)
-        viol = self._viol
-        np.dot(self._C, out, out=viol)
-        viol -= self._u
-        viol *= self._norm  # back to m/s
-        return not viol.max() > self.config.row_tolerance
+        finite, worst = _check(res.x, box.lo, box.hi, self._C, self._u, self._norm, self._viol, out)
+        return finite and not worst > self.config.row_tolerance
 
     def _stop(self, out: FloatArray, err: SolverError) -> ControlStatus:
         out[:] = 0.0

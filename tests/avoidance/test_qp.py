@@ -52,12 +52,16 @@ def near_arm_cloud(
 def damper_rows(
     body: BodyModel, cloud: ObstacleCloud, cfg: QpConfig
 ) -> tuple[FloatArray, FloatArray]:
-    """The damper rows and bounds of the active capsules, from the soft-minimum distance."""
+    """The damper rows and bounds of the active capsules of a first cycle (no held rate yet)."""
     pts, vel = cloud.points[: cloud.n], cloud.velocities[: cloud.n]
     soft = body.soft_closest(pts, cfg.smoothing, vel)
     rows = np.zeros((body.n, 7))
     body.jacobian_rows(soft.wrench, body.column_mask, rows)
-    rhs = cfg.xi * (soft.distance - cfg.d_safe) / (cfg.d_influence - cfg.d_safe) + soft.rate
+    gain = cfg.xi / (cfg.d_influence - cfg.d_safe)
+    # first cycle: the held rate is the latched estimate (approaches faster than the floor)
+    rate = np.minimum(soft.rate, 0.0)
+    held = np.where(soft.rate < -cfg.rate_floor, soft.rate, 0.0)
+    rhs = gain * (soft.distance - cfg.d_safe) + rate + gain * cfg.headway * held
     keep = body.movable & (soft.distance < cfg.d_influence)
     keep &= np.linalg.norm(rows, axis=1) >= 1e-6  # no joint can act on it: the QP drops it
     return rows[keep], rhs[keep]
@@ -267,3 +271,67 @@ def test_discrete_time_damper_condition_is_checked(
 def test_safety_distance_must_be_inside_the_influence_distance() -> None:
     with pytest.raises(ValueError, match=r"d_safe 0\.4 m must be below d_influence 0\.3 m"):
         QpConfig(d_safe=0.4, d_influence=0.3)
+
+
+def _approach_speed(kin: Kinematics, qp: QpController, point: FloatArray, out: FloatArray) -> float:
+    """Speed (m/s) of the hand capsule's closest point towards ``point`` under ``out``."""
+    i = qp.body.links.index("panda_hand")
+    prox = qp.body.closest(point[None], 1)
+    J = kin.point_jacobian(kin.frame_id("panda_hand"), prox.point[i, 0])
+    return float(prox.normal[i, 0] @ J @ out)
+
+
+def test_headway_makes_an_approaching_obstacle_push_harder(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
+    """The damper row's bound is gain (d - d_s) + (1 + gain h) rate for an approach rate < 0."""
+    q = np.array(kin.q)
+    p, _ = kin.tool_pose()
+    point = p + np.array([0.0, 0.0, -0.16])  # below the fingertips
+    v = np.array([[0.0, 0.0, 0.5]])  # coming up at 0.5 m/s
+    speeds = {}
+    for h in (0.0, 0.06):
+        cfg = QpConfig(headway=h)
+        qp = QpController(kin, limits, ik_config, PERIOD, cfg)
+        cloud = ObstacleCloud(4)
+        cloud.set_points(point[None], v)
+        out = np.zeros(7)
+        assert qp.compute(kin, q, np.zeros(7), TaskRef(), cloud, out) is ControlStatus.OK
+        i = qp.body.links.index("panda_hand")
+        d, rate = qp.body.soft.distance[i], qp.body.soft.rate[i]
+        gain = cfg.xi / (cfg.d_influence - cfg.d_safe)
+        bound = gain * (d - cfg.d_safe) + (1.0 + gain * h) * rate
+        speeds[h] = _approach_speed(kin, qp, point, out)
+        assert rate < -0.4
+        assert speeds[h] <= bound + 1e-4
+    assert speeds[0.06] < speeds[0.0] - 0.05  # faster retreat with the headway
+
+
+def test_the_approach_rate_is_held_over_gaps_in_the_estimate(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
+    """A point that loses its velocity (a new or remembered reading) keeps the approach rate
+    for a while, decaying with rate_hold_s; with rate_hold_s = 0 it is dropped at once."""
+    q = np.array(kin.q)
+    p, _ = kin.tool_pose()
+    point = p + np.array([0.0, 0.0, -0.16])
+    moving = np.array([[0.0, 0.0, 0.5]])
+    still = np.zeros((1, 3))
+    retreat = {}
+    for hold in (0.0, 0.3):
+        qp = QpController(kin, limits, ik_config, PERIOD, QpConfig(rate_hold_s=hold))
+        cloud = ObstacleCloud(4)
+        out = np.zeros(7)
+        cloud.set_points(point[None], moving)
+        qp.compute(kin, q, np.zeros(7), TaskRef(), cloud, out)
+        first = _approach_speed(kin, qp, point, out)
+        cloud.set_points(point[None], still)  # the estimate drops out
+        qp.compute(kin, q, np.zeros(7), TaskRef(), cloud, out)
+        retreat[hold] = _approach_speed(kin, qp, point, out)
+        assert first < -0.1
+        if hold:
+            assert retreat[hold] == pytest.approx(first, abs=0.01)  # held (one period's decay)
+            for _ in range(int(3 * hold / PERIOD)):  # three time constants later: faded
+                qp.compute(kin, q, np.zeros(7), TaskRef(), cloud, out)
+            assert _approach_speed(kin, qp, point, out) >= -1e-4  # 16 cm: no retreat needed
+    assert retreat[0.0] >= -1e-4  # at once: a still point at 16 cm demands no retreat

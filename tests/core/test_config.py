@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -94,6 +95,22 @@ def test_check_config_cli(tmp_path: Path) -> None:
     res = _skind("check-config", str(bad))
     assert res.returncode == 2
     assert str(bad) in res.stderr and "controller.kind" in res.stderr
+
+
+def test_check_config_build_compiles_into_a_given_cache(tmp_path: Path) -> None:
+    """``--build`` constructs every stage, which compiles the kernels into NUMBA_CACHE_DIR
+    (what the container image does at build time)."""
+    cache = tmp_path / "numba"
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    res = subprocess.run(
+        [sys.executable, "-m", "skind", "check-config", str(CONFIG_DIR / "sim.toml"), "--build"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert res.returncode == 0, res.stderr
+    assert any(cache.rglob("*.nbi")), "no numba index files in the cache"
 
 
 def test_sim_toml_spells_out_the_model_defaults() -> None:

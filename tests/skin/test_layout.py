@@ -33,12 +33,12 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_default_layout_has_162_sensors_on_small_units() -> None:
     r = resolve_layout(SkinConfig())
     assert r.n_sensors == 162
-    assert len(r.units) == 28  # 23 ring units, 4 on the hand, 1 on top of the wrist
+    assert len(r.units) == 26  # 17 ring units, 5 on the hand, 2 on the wrist, 2 on the elbow
     assert sum(u.n_sensors for u in r.units) == 162
     assert all(3 <= u.n_sensors <= 12 for u in r.units)  # realistic boards, far below 48
     links = {f"panda_link{i}" for i in range(1, 8)} | {"panda_hand"}
     assert {link for link in r.sensor_link} == links
-    assert sum(1 for link in r.sensor_link if link == "panda_hand") == 17
+    assert sum(1 for link in r.sensor_link if link == "panda_hand") == 25
     for b in r.buses:  # ids unique per bus
         ids = [r.units[u].unit_id for u in b.units]
         assert len(ids) == len(set(ids))
@@ -60,9 +60,9 @@ def test_bus_load_is_computed_from_the_layout() -> None:
         assert b.load == pytest.approx(frames * BITS_PER_FRAME / 1e6)
         assert b.load_imu == pytest.approx((frames + len(b.units) * 200.0) * BITS_PER_FRAME / 1e6)
         assert b.load_imu < 0.70  # IMU calibration fits on every default bus
-    # 57 banks at 50 Hz: 2,850 PROX frames/s for 162 sensors (the spec's 2,700 plus the banks
-    # that the hand's and the wrist's 4- and 5-sensor units leave partly empty)
-    assert sum(r.units[u].n_banks for b in r.buses for u in b.units) == 57
+    # 60 banks at 50 Hz: 3,000 PROX frames/s for 162 sensors (the spec's 2,700 plus the banks
+    # that the units of 4, 5, 7 and 10 sensors leave partly empty)
+    assert sum(r.units[u].n_banks for b in r.buses for u in b.units) == 60
     assert sum(r.units[u].n_sensors for b in r.buses for u in b.units) == 162
 
 
@@ -72,19 +72,19 @@ def test_layout_over_70_percent_is_refused_naming_bus_and_load() -> None:
         units=(),
         rates=SkinRates(imu_streaming=True),
     )
-    # 2,350 PROX (47 banks) + 23 x 10 STATUS + 23 x 200 IMU frames/s, 130 bit, at 1 Mbit/s
-    expected = (2350 + 230 + 4600) * 130 / 1e6
+    # 2,150 PROX (43 banks) + 17 x 10 STATUS + 17 x 200 IMU frames/s, 130 bit, at 1 Mbit/s
+    expected = (2150 + 170 + 3400) * 130 / 1e6
     with pytest.raises(ConfigError) as info:
         resolve_layout(one_bus, path="skin.toml")
     err = info.value
     assert err.key == "skin.buses[0]"
     assert err.path == "skin.toml"
     assert "'skin0'" in err.problem
-    assert f"{100 * expected:.1f} %" in err.problem  # 93.3 %
+    assert f"{100 * expected:.1f} %" in err.problem  # 74.4 %
     assert "70 %" in err.problem
     # the same buses without IMU streaming fit
     ok = resolve_layout(one_bus.model_copy(update={"rates": SkinConfig().rates}))
-    assert ok.buses[0].load == pytest.approx(2580 * 130 / 1e6)
+    assert ok.buses[0].load == pytest.approx(2320 * 130 / 1e6)
 
 
 def test_layout_json_shape_exactly() -> None:

@@ -58,8 +58,8 @@ def test_virtual_fast_path_reads_what_the_generic_path_reads(
     skin_cfg: SkinConfig, senders: list[can.BusABC]
 ) -> None:
     layout = resolve_layout(skin_cfg)
-    unit = layout.units[0]
-    assert unit.n_sensors == 6
+    unit = next(u for u in layout.units if u.n_sensors == 6)
+    f = unit.first_index
     fast = make_skin_source(layout)
     # the same channels through filters that accept everything: the generic BusReader path
     everything = [{"can_id": 0, "can_mask": 0}]
@@ -81,11 +81,11 @@ def test_virtual_fast_path_reads_what_the_generic_path_reads(
             np.testing.assert_array_equal(fast.raw_mm, slow.raw_mm)
             np.testing.assert_array_equal(fast.t_rx, slow.t_rx)
             np.testing.assert_array_equal(fast.last_rx, slow.last_rx)
-        assert list(fast.raw_mm[:6]) == [300, 301, 302, 300, 301, 302]
+        assert list(fast.raw_mm[f : f + 6]) == [300, 301, 302, 300, 301, 302]
         assert fast.counters().as_dict() == slow.counters().as_dict()
         assert fast.counters().accepted == 6 and fast.bus_errors() == 0
         assert fast.n_stale == layout.n_sensors - 6
-        assert list(np.flatnonzero(~fast.stale_mask)) == list(range(6))
+        assert list(np.flatnonzero(~fast.stale_mask)) == list(range(f, f + 6))
         assert fast.quiet_buses(3.0) == [layout.buses[1 - unit.bus].name]
     finally:
         fast.close()

@@ -1,0 +1,485 @@
+"""The control kernels that call one another (numba, see :mod:`skind.jit`).
+
+numba's on-disk cache of a kernel is invalidated when the kernel's own source file changes, not
+when a kernel it calls from another file does; so every kernel that calls another lives here,
+next to the kernels it calls (and the constants they read, which numba freezes into the
+compiled code). Self-contained kernels stay in their modules (the body model's queries, the QP
+rows, the limiter). Arrays are float64; nothing here allocates but :func:`sns`.
+
+* the joint-velocity box (:class:`~skind.control.base.JointVelocityBox`);
+* the damped least-squares solve and one ``none`` command (:mod:`skind.control.ik`);
+* the ``flacco`` command: bounded centring, the solve, Saturation in the Null Space.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from skind.jit import kernel
+from skind.types import FloatArray
+
+#: damping floor: keeps ``J J^T + lambda I`` invertible at an exact singularity when lambda0 = 0,
+#: small enough that the null-space leakage ``|J N qdot0|`` stays far below 1e-9.
+LAMBDA_FLOOR = 1e-12
+
+#: bound violation (rad/s) the SNS loop tolerates before it saturates a joint.
+SNS_TOLERANCE = 1e-9
+
+#: :func:`flacco_command` outcomes besides 0 (a command in ``out``)
+SOLVE_FAILED = 1
+SINGULAR = 2
+NOT_FINITE = 3
+
+# -- the joint-velocity box --------------------------------------------------------------------
+
+
+@kernel
+def box_update(q: FloatArray, table: FloatArray, inv_period: float, bounds: FloatArray) -> None:
+    """:meth:`JointVelocityBox.update` on its ``table`` and ``bounds`` (a compiled kernel).
+
+    Per joint and side the smallest of the one-period reach ``dist/T``, the stopping bound
+    ``sqrt(2 A dist)`` and ``V``, with ``dist`` the distance to the limit clamped at 0.
+    """
+    for c in range(q.shape[0]):
+        for side in range(2):
+            dist = table[0, c] - q[c] if side == 0 else q[c] - table[1, c]
+            if dist < 0.0:  # outside a limit: 0, so the bound is 0
+                dist = 0.0
+            b = min(dist * inv_period, math.sqrt(dist * table[2, c]), table[3, c])
+            if side == 0:
+                bounds[1, c] = b
+            else:
+                bounds[0, c] = -b
+
+
+@kernel
+def box_saturate(v: FloatArray, table: FloatArray, bounds: FloatArray) -> None:
+    """:meth:`JointVelocityBox.saturate` on its ``table`` and ``bounds`` (a compiled kernel)."""
+    peak = 0.0
+    for c in range(v.shape[0]):
+        r = abs(v[c]) * table[4, c]
+        if r > peak:
+            peak = r
+    if peak > 1.0:
+        s = 1.0 / peak
+        for c in range(v.shape[0]):
+            v[c] *= s
+    for c in range(v.shape[0]):
+        if v[c] > bounds[1, c]:
+            v[c] = bounds[1, c]
+        if v[c] < bounds[0, c]:
+            v[c] = bounds[0, c]
+
+
+# -- damped least squares ---------------------------------------------------------------------
+
+
+@kernel
+def _damping(lambda0: float, w0: float, w: float) -> float:
+    """Lambda for manipulability ``w``: ``lambda0 (1 - w/w0)^2`` below ``w0``, plus the floor."""
+    lam = lambda0 * (1.0 - w / w0) ** 2 if w < w0 else 0.0
+    return lam + LAMBDA_FLOOR
+
+
+@kernel
+def solve_damped(
+    J: FloatArray,
+    xdot: FloatArray,
+    q_null: FloatArray,
+    lambda0: float,
+    w0: float,
+    A: FloatArray,
+    r: FloatArray,
+    out: FloatArray,
+) -> tuple[bool, float, float]:
+    """``out = q_null + J^T (J J^T + lambda I)^-1 (xdot - J q_null)`` (a compiled kernel).
+
+    ``A`` (m, m) and ``r`` (m,) are scratch. Returns (the result is finite, manipulability
+    ``sqrt(det(J J^T))``, lambda). The 3x3 system (position task) is solved with the symmetric
+    adjugate; larger ones by Gaussian elimination with partial pivoting (LAPACK's ``gesv``),
+    whose pivots also give the determinant; an exactly singular matrix fails.
+    """
+    m, n = J.shape
+    for i in range(m):
+        acc = 0.0
+        for c in range(n):
+            acc += J[i, c] * q_null[c]
+        r[i] = xdot[i] - acc
+        for k in range(m):
+            acc = 0.0
+            for c in range(n):
+                acc += J[i, c] * J[k, c]
+            A[i, k] = acc
+    if m == 3:
+        a, b, c, d, e, f = A[0, 0], A[0, 1], A[0, 2], A[1, 1], A[1, 2], A[2, 2]
+        det = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
+        w = math.sqrt(det) if det > 0.0 else 0.0
+        lam = _damping(lambda0, w0, w)
+        a += lam
+        d += lam
+        f += lam
+        c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+        c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+        det = a * c00 + b * c01 + c * c02
+        if not det > 0.0:
+            return False, w, lam
+        r0, r1, r2 = r[0], r[1], r[2]
+        inv = 1.0 / det
+        r[0] = (c00 * r0 + c01 * r1 + c02 * r2) * inv
+        r[1] = (c01 * r0 + c11 * r1 + c12 * r2) * inv
+        r[2] = (c02 * r0 + c12 * r1 + c22 * r2) * inv
+    else:
+        det = _lu_det(A)  # A = J J^T, overwritten by its factors
+        if det < 0.0:
+            det = 0.0
+        w = math.sqrt(det)
+        lam = _damping(lambda0, w0, w)
+        for i in range(m):
+            for k in range(m):
+                acc = 0.0
+                for c in range(n):
+                    acc += J[i, c] * J[k, c]
+                A[i, k] = acc
+            A[i, i] += lam
+        if not _lu_solve(A, r):
+            return False, w, lam
+    total = 0.0
+    for c in range(n):
+        acc = 0.0
+        for i in range(m):
+            acc += J[i, c] * r[i]
+        out[c] = acc + q_null[c]
+        total += out[c]
+    return math.isfinite(total), w, lam
+
+
+@kernel
+def _lu_det(A: FloatArray) -> float:
+    """Determinant of ``A`` by elimination with partial pivoting (``A`` is overwritten)."""
+    m = A.shape[0]
+    det = 1.0
+    for k in range(m):
+        p = k
+        for i in range(k + 1, m):
+            if abs(A[i, k]) > abs(A[p, k]):
+                p = i
+        if p != k:
+            det = -det
+            for c in range(m):
+                A[k, c], A[p, c] = A[p, c], A[k, c]
+        piv = A[k, k]
+        det *= piv
+        if piv == 0.0:
+            return 0.0
+        for i in range(k + 1, m):
+            f = A[i, k] / piv
+            for c in range(k + 1, m):
+                A[i, c] -= f * A[k, c]
+    return det
+
+
+@kernel
+def _lu_solve(A: FloatArray, r: FloatArray) -> bool:
+    """``r = A^-1 r`` by elimination with partial pivoting; False if ``A`` is singular."""
+    m = A.shape[0]
+    for k in range(m):
+        p = k
+        for i in range(k + 1, m):
+            if abs(A[i, k]) > abs(A[p, k]):
+                p = i
+        if p != k:
+            for c in range(m):
+                A[k, c], A[p, c] = A[p, c], A[k, c]
+            r[k], r[p] = r[p], r[k]
+        piv = A[k, k]
+        if piv == 0.0:
+            return False
+        for i in range(k + 1, m):
+            f = A[i, k] / piv
+            for c in range(k + 1, m):
+                A[i, c] -= f * A[k, c]
+            r[i] -= f * r[k]
+    for k in range(m - 1, -1, -1):
+        acc = r[k]
+        for c in range(k + 1, m):
+            acc -= A[k, c] * r[c]
+        r[k] = acc / A[k, k]
+    return True
+
+
+@kernel
+def ik_command(
+    J: FloatArray,
+    xdot: FloatArray,
+    q: FloatArray,
+    q_mid: FloatArray,
+    null_scale: FloatArray,
+    lambda0: float,
+    w0: float,
+    table: FloatArray,
+    inv_period: float,
+    bounds: FloatArray,
+    q0: FloatArray,
+    A: FloatArray,
+    r: FloatArray,
+    out: FloatArray,
+) -> tuple[bool, float, float]:
+    """One :meth:`IkController.compute` after the Jacobian: centring, solve, box, saturation."""
+    for c in range(q.shape[0]):
+        q0[c] = (q[c] - q_mid[c]) * null_scale[c]
+    ok, w, lam = solve_damped(J, xdot, q0, lambda0, w0, A, r, out)
+    if ok:
+        box_update(q, table, inv_period, bounds)
+        box_saturate(out, table, bounds)
+    return ok, w, lam
+
+
+# -- flacco ----------------------------------------------------------------------------------
+
+
+@kernel
+def flacco_start(
+    q: FloatArray,
+    table: FloatArray,
+    inv_period: float,
+    bounds: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    xdot: FloatArray,
+    xd: FloatArray,
+    repulsion: FloatArray,
+) -> None:
+    """The box at ``q`` as the first ``lo``/``hi``, the task twist into ``xd``, no repulsion."""
+    box_update(q, table, inv_period, bounds)
+    for c in range(q.shape[0]):
+        lo[c] = bounds[0, c]
+        hi[c] = bounds[1, c]
+    for i in range(xd.shape[0]):
+        xd[i] = xdot[i]
+    for i in range(3):
+        repulsion[i] = 0.0
+
+
+@kernel
+def flacco_command(
+    J: FloatArray,
+    xd: FloatArray,
+    q: FloatArray,
+    q_mid: FloatArray,
+    null_scale: FloatArray,
+    lambda0: float,
+    w0: float,
+    lo: FloatArray,
+    hi: FloatArray,
+    q0: FloatArray,
+    A: FloatArray,
+    r: FloatArray,
+    out: FloatArray,
+) -> tuple[int, float, float, float, int]:
+    """Centring clipped to the bounds, the damped IK, then SNS if it leaves the bounds.
+
+    Returns (0 or one of ``SOLVE_FAILED``, ``SINGULAR``, ``NOT_FINITE``, manipulability,
+    lambda, task scale, saturated joints).
+    """
+    n = q.shape[0]
+    for c in range(n):
+        v = (q[c] - q_mid[c]) * null_scale[c]
+        if v > hi[c]:
+            v = hi[c]
+        if v < lo[c]:
+            v = lo[c]
+        q0[c] = v
+    # SNS, first pass: all joints free (this is the IK with the bounded secondary task)
+    ok, w, lam = solve_damped(J, xd, q0, lambda0, w0, A, r, out)
+    if not ok:
+        return SOLVE_FAILED, w, lam, 1.0, 0
+    inside = True
+    for c in range(n):
+        if not (out[c] <= hi[c] + SNS_TOLERANCE and out[c] >= lo[c] - SNS_TOLERANCE):
+            inside = False
+    if inside:
+        for c in range(n):
+            out[c] = min(max(out[c], lo[c]), hi[c])
+        return 0, w, lam, 1.0, 0
+    status, scale, saturated = sns(J, xd, q0, lo, hi, lam, out)
+    if status != 0:
+        return SINGULAR, w, lam, scale, saturated
+    for c in range(n):
+        if not math.isfinite(out[c]):
+            return NOT_FINITE, w, lam, scale, saturated
+    return 0, w, lam, scale, saturated
+
+
+@kernel
+def sns(
+    J: FloatArray,
+    xd: FloatArray,
+    q_null: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    damping: float,
+    out: FloatArray,
+) -> tuple[int, float, int]:
+    """:func:`skind.control.flacco.sns`: (0, or 1 if a system is singular; scale; saturated)."""
+    m, n = J.shape
+    W = np.ones(n)
+    qn = np.empty(n)
+    for c in range(n):
+        qn[c] = min(max(q_null[c], lo[c]), hi[c])
+    best_s = 0.0
+    best_w = W.copy()
+    best_qn = qn.copy()
+    a = np.empty(n)
+    b = np.empty(n)
+    qd = np.empty(n)
+    A = np.empty((m, m))
+    R = np.empty((m, 2))
+    scale, saturated = 1.0, 0
+    done = False
+    for _ in range(n + 1):
+        if not _sns_parts(J, W, xd, qn, damping, A, R, a, b):
+            return 1, 0.0, 0
+        leaves = False
+        for c in range(n):
+            qd[c] = a[c] + b[c]
+            if qd[c] > hi[c] + SNS_TOLERANCE or qd[c] < lo[c] - SNS_TOLERANCE:
+                leaves = True
+        if not leaves:
+            out[:] = qd
+            done = True
+            break
+        s, j = _task_scale(a, b, lo, hi)
+        if s > best_s:
+            best_s = s
+            best_w[:] = W
+            best_qn[:] = qn
+        W[j] = 0.0
+        qn[j] = hi[j] if qd[j] > hi[j] else lo[j]
+        saturated += 1
+        if int(W.sum()) < m:
+            scale = best_s
+            if not _sns_parts(J, best_w, xd, best_qn, damping, A, R, a, b):
+                return 1, 0.0, 0
+            for c in range(n):
+                out[c] = scale * a[c] + b[c]
+            saturated = int(n - best_w.sum())
+            done = True
+            break
+    if not done:  # pragma: no cover - n + 1 passes always end in one of the branches above
+        out[:] = 0.0
+        scale = 0.0
+    for c in range(n):
+        out[c] = min(max(out[c], lo[c]), hi[c])
+    return 0, scale, saturated
+
+
+@kernel
+def _sns_parts(
+    J: FloatArray,
+    W: FloatArray,
+    xd: FloatArray,
+    qn: FloatArray,
+    damping: float,
+    A: FloatArray,
+    R: FloatArray,
+    a: FloatArray,
+    b: FloatArray,
+) -> bool:
+    """``a = (JW)# xd`` and ``b = qn - (JW)# J qn`` (so ``qdot = s a + b``); False if singular.
+
+    ``A`` (m, m) and ``R`` (m, 2) are scratch.
+    """
+    m, n = J.shape
+    for i in range(m):
+        acc = 0.0
+        for c in range(n):
+            acc += J[i, c] * qn[c]
+        R[i, 0] = xd[i]
+        R[i, 1] = acc
+        for k in range(m):
+            acc = 0.0
+            for c in range(n):
+                acc += (J[i, c] * W[c]) * (J[k, c] * W[c])
+            A[i, k] = acc
+        A[i, i] += damping
+    if not _lu_solve2(A, R):
+        return False
+    for c in range(n):
+        p0 = 0.0
+        p1 = 0.0
+        for i in range(m):
+            jw = J[i, c] * W[c]
+            p0 += jw * R[i, 0]
+            p1 += jw * R[i, 1]
+        a[c] = p0
+        b[c] = qn[c] - p1
+    return True
+
+
+@kernel
+def _lu_solve2(A: FloatArray, R: FloatArray) -> bool:
+    """``R = A^-1 R`` (two columns) by elimination with partial pivoting; False if singular."""
+    m = A.shape[0]
+    for k in range(m):
+        p = k
+        for i in range(k + 1, m):
+            if abs(A[i, k]) > abs(A[p, k]):
+                p = i
+        if p != k:
+            for c in range(m):
+                A[k, c], A[p, c] = A[p, c], A[k, c]
+            for c in range(2):
+                R[k, c], R[p, c] = R[p, c], R[k, c]
+        piv = A[k, k]
+        if piv == 0.0:
+            return False
+        for i in range(k + 1, m):
+            f = A[i, k] / piv
+            for c in range(k + 1, m):
+                A[i, c] -= f * A[k, c]
+            for c in range(2):
+                R[i, c] -= f * R[k, c]
+    for k in range(m - 1, -1, -1):
+        for c in range(2):
+            acc = R[k, c]
+            for i in range(k + 1, m):
+                acc -= A[k, i] * R[i, c]
+            R[k, c] = acc / A[k, k]
+    return True
+
+
+@kernel
+def _task_scale(a: FloatArray, b: FloatArray, lo: FloatArray, hi: FloatArray) -> tuple[float, int]:
+    """Largest ``s`` in [0, 1] with ``lo <= s a + b <= hi``, and the most critical joint."""
+    n = a.shape[0]
+    j = 0
+    s_max = math.inf
+    s_min = -math.inf
+    for c in range(n):
+        if a[c] > 1e-12:
+            up = (hi[c] - b[c]) / a[c]
+            down = (lo[c] - b[c]) / a[c]
+        elif a[c] < -1e-12:
+            up = (lo[c] - b[c]) / a[c]
+            down = (hi[c] - b[c]) / a[c]
+        else:
+            up = math.inf
+            down = -math.inf
+        if up < s_max:
+            s_max = up
+            j = c
+        if down > s_min:
+            s_min = down
+    if s_min > s_max or s_max < 0.0 or s_min > 1.0:
+        # no scale fits: saturate the joint that violates most
+        worst = 0
+        peak = -math.inf
+        for c in range(n):
+            v = max(b[c] + a[c] - hi[c], lo[c] - b[c] - a[c])
+            if v > peak:
+                worst = c
+                peak = v
+        return 0.0, worst
+    return min(s_max, 1.0), j
