@@ -3,8 +3,15 @@
 Formulation (variables ``x = qdot``, 7)::
 
     minimise   1/2 (x - qdot_nom)^T (w J^T J + eps I) (x - qdot_nom)
-    subject to n^T J_c x <= xi (d - d_s)/(d_i - d_s) + n^T v_o   per movable capsule, d < d_i
-               lo <= x <= hi                                       (JointVelocityBox)
+    subject to n^T J_c x <= g (d - d_s) + r + g h r_held   per movable capsule, d < d_i
+               lo <= x <= hi                                  (JointVelocityBox)
+
+with ``g = xi / (d_i - d_s)``. ``r <= 0`` is the obstacle's approach rate ``n^T v_o``: this
+cycle's estimate or, when that drops out (a new or remembered point has no velocity yet; the
+obstacle has not stopped), the held one: ``r_held`` latches approaches faster than
+``rate_floor`` (range noise stays below it) and decays with ``rate_hold_s``. Receding estimates
+never loosen a row. The headway term keeps an obstacle approaching at v m/s about
+``d_s + headway * v`` away: the faster it comes, the earlier the arm gives way.
 
 ``qdot_nom`` is exactly the ``none`` controller's command (damped IK toward the task twist plus
 null-space joint centering, already inside the box) and ``J`` its task Jacobian. The cost is the
@@ -32,10 +39,12 @@ an equivalent problem); a row no joint can act on is dropped. The solver is warm
 the previous solution; a failed warm start is retried cold at once (a warm start from a very
 different problem can stall proxsuite), and the solve after a failure starts cold.
 
-Failure handling: if the solve fails (infeasible: the box cannot provide the retreat speed) the
-negative right-hand sides are raised to ``RELAX_FLOOR`` (hold the distance instead of
-retreating, so ``qdot = 0`` is strictly feasible) and the QP is solved again
-(:attr:`QpController.relaxations`); if that fails too, or the result is not finite or violates a
+Failure handling: if the solve fails (infeasible: the box cannot provide the retreat speed, an
+obstacle faster than the arm can give way) the negative right-hand sides are scaled by
+``RELAX_SCALES`` (retreat at half, then a quarter of the demanded speed: as fast as the arm can)
+and, if that is still out of reach, raised to ``RELAX_FLOOR`` (hold the distance instead of
+retreating, so ``qdot = 0`` is strictly feasible) (:attr:`QpController.relaxations` counts the
+cycles); if that fails too, or the result is not finite or violates a
 row by more than ``row_tolerance``, ``out`` is zeros and :attr:`ControlStatus.FALLBACK_STOP` is
 returned (:attr:`QpController.fallbacks`).
 """
@@ -50,7 +59,7 @@ from proxsuite import proxqp
 
 from skind.config import IkConfig, JointLimits
 from skind.control.base import ControlStatus
-from skind.control.body import BodyModel
+from skind.control.body import BodyModel, SoftProximity
 from skind.control.ik import IkController
 from skind.control.params import BodyConfig, JointBoxConfig, QpConfig
 from skind.control.task import TaskRef
@@ -66,6 +75,8 @@ _SOLVED = proxqp.QPSolverOutput.PROXQP_SOLVED
 #: approach speed (m/s per unit row) a relaxed (holding) row still allows, so that
 #: ``qdot = 0`` is strictly feasible.
 RELAX_FLOOR = 1e-4
+#: fractions of an out-of-reach retreat demand tried before holding
+RELAX_SCALES = (0.5, 0.25)
 
 
 @kernel
@@ -290,6 +301,8 @@ class QpController:
         # per capsule, the latched approach rate (m/s, <= 0) and this cycle's effective one
         self._held = np.zeros(self.n_in)
         self._eff = np.zeros(self.n_in)
+        self._u_full = np.zeros(self.n_in)
+        self._neg = np.zeros(self.n_in, dtype=bool)
         self._rate_decay = math.exp(-period / cfg.rate_hold_s) if cfg.rate_hold_s > 0 else 0.0
         self._fixed_inf = np.where(self.body.movable, 0.0, np.inf)
         self._C = np.zeros((self.n_in, nv))
@@ -334,30 +347,9 @@ class QpController:
 
     def _warm_up(self) -> None:
         """Compile (or load from the cache) the kernels before the first cycle."""
-        body, soft, cfg, nv = self.body, self.body.soft, self.config, self.body.nv
+        nv = self.body.nv
         x = np.zeros(nv)
-        _dampers(
-            soft.distance,
-            soft.nearest,
-            soft.wrench,
-            soft.rate,
-            self._fixed_inf,
-            body.joint_jacobians,
-            body.column_mask,
-            x,
-            cfg.d_influence,
-            cfg.d_safe,
-            self._gain,
-            self._held,
-            self._rate_decay,
-            cfg.rate_floor,
-            self._gain * cfg.headway,
-            self._eff,
-            self._inactive,
-            self._C,
-            self._u,
-            self._viol,
-        )
+        self._rows(self.body.soft, x)
         for m in (3, 6):
             J = np.zeros((6, nv))[:m]
             _unit_rows(
@@ -385,6 +377,32 @@ class QpController:
         self._H[:] = 0.0
         self._g[:] = 0.0
 
+    def _rows(self, soft: SoftProximity, nominal: FloatArray) -> tuple[int, float, float]:
+        """The damper rows and bounds of this cycle (:func:`_dampers`) around ``nominal``."""
+        body, cfg = self.body, self.config
+        return _dampers(
+            soft.distance,  # +inf for capsules fixed to the base or beyond d_i
+            soft.nearest,
+            soft.wrench,
+            soft.rate,
+            self._fixed_inf,
+            body.joint_jacobians,
+            body.column_mask,
+            nominal,
+            cfg.d_influence,
+            cfg.d_safe,
+            self._gain,
+            self._held,
+            self._rate_decay,
+            cfg.rate_floor,
+            self._gain * cfg.headway,
+            self._eff,
+            self._inactive,
+            self._C,
+            self._u,
+            self._viol,
+        )
+
     def compute(
         self,
         kin: Kinematics,
@@ -411,28 +429,7 @@ class QpController:
         soft = body.soft_closest(
             cloud.points[:N], cfg.smoothing, cloud.velocities[:N], cfg.d_influence
         )
-        n_active, dmin, worst = _dampers(
-            soft.distance,  # +inf for capsules fixed to the base or beyond d_i
-            soft.nearest,
-            soft.wrench,
-            soft.rate,
-            self._fixed_inf,
-            body.joint_jacobians,
-            body.column_mask,
-            nominal,
-            cfg.d_influence,
-            cfg.d_safe,
-            self._gain,
-            self._held,
-            self._rate_decay,
-            cfg.rate_floor,
-            self._gain * cfg.headway,
-            self._eff,
-            self._inactive,
-            self._C,
-            self._u,
-            self._viol,
-        )
+        n_active, dmin, worst = self._rows(soft, nominal)
         self.active_constraints = n_active
         self.min_distance = dmin if dmin < np.inf else None
         if n_active == 0 or not worst > 0.0:
@@ -466,9 +463,21 @@ class QpController:
         if self._cold_retry and self._run(out):
             return ControlStatus.OK
         if (u < 0.0).any():
+            # the demanded retreat is out of reach (an obstacle faster than the arm can give
+            # way within its joint box): retreat at half, then a quarter of the demanded speed,
+            # the fastest the arm can manage, and only then hold
+            self.relaxations += 1
+            u_full, neg = self._u_full, self._neg
+            np.copyto(u_full, u)
+            np.less(u_full, 0.0, out=neg)
+            for scale in RELAX_SCALES:
+                np.multiply(u_full, scale, out=u, where=neg)
+                solver.update(u=u)
+                if self._run(out):
+                    return ControlStatus.OK
+            np.copyto(u, u_full)
             # hold instead of retreat: qdot = 0 is now strictly feasible, so the solver's
             # infeasibility test (prone to false alarms on these degenerate problems) is off
-            self.relaxations += 1
             np.maximum(u, RELAX_FLOOR, out=u)
             solver.update(u=u)
             st = solver.settings

@@ -335,3 +335,23 @@ def test_the_approach_rate_is_held_over_gaps_in_the_estimate(
                 qp.compute(kin, q, np.zeros(7), TaskRef(), cloud, out)
             assert _approach_speed(kin, qp, point, out) >= -1e-4  # 16 cm: no retreat needed
     assert retreat[0.0] >= -1e-4  # at once: a still point at 16 cm demands no retreat
+
+
+def test_an_out_of_reach_retreat_is_scaled_down_not_dropped(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
+    """An obstacle faster than the arm can give way: retreat as fast as a fraction of the
+    demand allows instead of holding still."""
+    qp = QpController(kin, limits, ik_config, PERIOD, QpConfig(rate_hold_s=0.0, headway=0.0))
+    q = np.array(kin.q)
+    p, _ = kin.tool_pose()
+    point = p + np.array([0.0, 0.0, -0.12])
+    cloud = ObstacleCloud(4)
+    cloud.set_points(point[None], np.array([[0.0, 0.0, 5.0]]))  # coming up at 5 m/s
+    out = np.zeros(7)
+    assert qp.compute(kin, q, np.zeros(7), TaskRef(), cloud, out) is ControlStatus.OK
+    assert qp.relaxations == 1  # the full demand was out of reach
+    speed = _approach_speed(kin, qp, point, out)
+    assert speed < -0.5  # retreating, not holding
+    box = qp.ik.box
+    assert np.all(out >= box.lo - 1e-12) and np.all(out <= box.hi + 1e-12)
