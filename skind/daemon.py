@@ -46,6 +46,10 @@ from skind.types import FloatArray
 
 log = logging.getLogger("skind")
 
+#: at start-up, the loop holds the arm up to this long (s, loop clock) for every skin sensor to
+#: report before it opens Zenoh: a client that sees the daemon alive can send a goal at once
+SETTLE_S = 1.0
+
 
 class Mode:
     """The daemon's modes, as published in ``state.mode``."""
@@ -117,6 +121,8 @@ class Daemon:
         self.t = 0.0
         self.started = False
         self.closed = False
+        #: the Zenoh interface is open (run() opens it once the skin has reported)
+        self.telemetry_open = False
 
     # -- DaemonPort (called from Zenoh threads) ----------------------------------------------
     @property
@@ -205,9 +211,34 @@ class Daemon:
         arm.activate()
         self.c.limiter.reset(np.zeros(arm.n_dof))
         self.c.kin.update(self.state.q)
-        if self.c.telemetry is not None:
-            self.c.telemetry.open()
         self.started = True
+
+    def open_telemetry(self) -> None:
+        """Open the Zenoh interface (goals, state, liveliness) if configured and not yet open.
+
+        :meth:`run` opens it once the skin has reported (see :meth:`_settle`), so a client that
+        sees the daemon alive can send a goal at once.
+        """
+        if self.c.telemetry is not None and not self.telemetry_open:
+            self.c.telemetry.open()
+            self.telemetry_open = True
+
+    def _settle(self, timer: HybridTimer, host_paced: bool) -> None:
+        """Hold the arm for up to SETTLE_S (loop clock) until every skin sensor has reported."""
+        perception = self.c.perception
+        if perception is None or self.c.telemetry is None or self.telemetry_open:
+            return
+        t_end = self.state.t + SETTLE_S
+        while perception.n_unknown and not self._stop_event.is_set() and self.state.t < t_end:
+            late = timer.wait() if (host_paced or self._mode == Mode.FAULT) else 0.0
+            self.cycle(late)
+            self._watchdog()
+        if perception.n_unknown:
+            log.warning(
+                "%d skin sensors still silent after %.1f s; goals are refused until they report",
+                perception.n_unknown,
+                SETTLE_S,
+            )
 
     def request_stop(self) -> None:
         """Ask the loop to brake the arm and return (thread- and signal-safe)."""
@@ -219,7 +250,7 @@ class Daemon:
             return
         self.closed = True
         self.notifier.stopping()
-        if self.c.telemetry is not None:
+        if self.c.telemetry is not None and self.telemetry_open:
             self.c.telemetry.close()
         self.c.close()
         self.notifier.close()
@@ -236,6 +267,8 @@ class Daemon:
         timer = HybridTimer(self.period, self.cfg.loop.spin_s)
         host_paced = arm.clock is ClockKind.HOST
         t_end = None if duration is None else self.state.t + duration
+        self._settle(timer, host_paced)
+        self.open_telemetry()
         self.notifier.ready(status="control loop running")
         while not self._stop_event.is_set():
             late = timer.wait() if (host_paced or self._mode == Mode.FAULT) else 0.0

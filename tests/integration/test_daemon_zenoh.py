@@ -13,7 +13,7 @@ import zenoh
 from skind.daemon import Daemon
 from skind.errors import GoalError
 from skind.zenoh_client import open_client_session, send_goal, send_stop, wait_for_state
-from tests.integration.conftest import config_with
+from tests.integration.conftest import config_with, wait_for_port
 
 
 @pytest.fixture
@@ -25,6 +25,8 @@ def running(endpoint: str) -> Iterator[tuple[Daemon, zenoh.Session]]:
     daemon.start()
     th = threading.Thread(target=daemon.run, name="daemon-under-test")
     th.start()
+    # run() opens Zenoh once every skin sensor has reported
+    wait_for_port(int(endpoint.rsplit(":", 1)[1]), timeout=30.0)
     session = open_client_session(endpoint)
     try:
         # goals are refused until every skin sensor has reported once
