@@ -1,4 +1,4 @@
-"""The emulated skin: a firmware stand-in that ray-casts in a pybullet world and speaks CAN.
+"""The emulated skin: a firmware stand-in that ray-casts in a simulated world and speaks CAN.
 
 Each cycle, :meth:`SkinEmulator.tick` (called after the world's joints are current) sends what
 real skin units would have sent by then:
@@ -6,7 +6,7 @@ real skin units would have sent by then:
 * **PROX**: every unit measures all its sensors at its PROX rate (50 Hz nominal) and sends one
   frame per bank of 3. Units start at staggered phases (unit k of N at ``k/N`` of its period) so
   that, as on a real bus, their frames spread over the loop's cycles instead of bursting. Only
-  the sensors of the units due this tick are ray-cast, in one ``rayTestBatch``.
+  the sensors of the units due this tick are ray-cast, in one batch.
 * A sensor's reading: the first hit along its beam up to ``max_range`` (any body, the robot's
   own included, as a real sensor would), plus seeded Gaussian noise, quantised to its
   resolution and clamped to ``[min_range, max_range]``, sent in mm; ``0xFFFF`` when nothing is
@@ -29,26 +29,33 @@ Pybullet's link frames: ``getLinkState`` index 4/5 (``worldLinkFramePosition/Ori
 the URDF link frames, the ones pinocchio places; index 0/1 are the inertial (centre of mass)
 frames and differ wherever the URDF has an inertial origin, which the Panda's links all do.
 
-The hot path (one tick per control cycle) does no per-tick geometry in Python: each unit's
-rays are precomputed once in its link's *inertial* frame, the frame pybullet attaches to a
-link (``rayTestBatch``'s ``parentObjectUniqueId``/``parentLinkIndex``), so pybullet places
-them itself from the very link transforms its collision shapes use, with one ``rayTestBatch``
-per link among the due units (usually one per tick). Those transforms (and the collision
-shapes) trail the joint positions by one step after ``stepSimulation``, so each tick with due
-units first runs pybullet's forward kinematics once (one ``getLinkState`` with
-``computeForwardKinematics``, which updates every link): rays and obstacles are then those of
-the joint positions the cycle read, as the localizer assumes. The schedules are
-small heaps of plain floats, and only the due units are touched. The cost left is Bullet's own
-ray casting (about 4 µs per 2 m ray on the Panda) and python-can's virtual ``send`` (about
-2 µs per frame and receiver, most of it the deep copy python-can makes per receiver, see
-:class:`_Frame`).
+Where the rays go (``rays``): by default (``auto``, when the world has one) into the world's
+:class:`~hal.sim_world.SensingWorld`: the floor, the obstacles and the robot as the capsules of
+its body model, all in closed form; the few rays that meet a capsule first are cast again at
+the robot's real collision meshes, so that readings (the arm's own included) are those of the
+meshes. With ``meshes`` every ray goes to the world's pybullet client, at the real meshes
+(Bullet's convex cast against a mesh costs ~11 µs a ray). Either way a unit's rays are
+precomputed once in its link's frame and hits name the same body ids.
+
+The hot path (one tick per control cycle) does no per-sensor work in Python. With the sensing
+world, one forward-kinematics query (``getLinkStates`` with ``computeForwardKinematics``, which
+also brings pybullet's link transforms up to date after ``stepSimulation``) gives the link
+poses, moves the robot's proxy, and places the due units' rays (URDF link frames); the rays are
+cast and reduced to distance codes (the nearest hit in the cone, noise, quantisation) by numba
+kernels. With the meshes, rays are stored in each link's *inertial* frame, the frame pybullet
+attaches to a link (``rayTestBatch``'s ``parentObjectUniqueId``/``parentLinkIndex``), one
+``rayTestBatch`` per link among the due units after one forward-kinematics pass. Rays and
+obstacles are then those of the world's current joint positions. The schedules are small heaps
+of plain floats, and only the due units are touched. The cost left is mostly python-can's
+virtual ``send`` (about 2 µs per frame and receiver, much of it the deep copy python-can makes
+per receiver, see :class:`_Frame`).
 
 Fault knobs for tests, mutable at run time: ``drop_rate`` (a frame never reaches the bus; its
 counter still advanced, so the receiver counts it lost), ``corrupt_rate`` (one bit flipped after
 the CRC), ``stuck_sensors`` (global sensor indices sending ``0xFFFE``), ``silent_units`` (unit
 indices sending nothing), ``quiet_buses`` (bus indices on which nothing is sent).
 
-This module imports drivers and pybullet, never skind: all inputs are plain arrays.
+This module imports drivers, pybullet and numba, never skind: all inputs are plain arrays.
 """
 
 from __future__ import annotations
@@ -67,7 +74,8 @@ from numpy.typing import NDArray
 
 from drivers.skin_can.codec import DIST_FAULT, DIST_FREE, FrameType, UnitState
 from drivers.skin_can.crc import CRC8_TABLE, id_prefix_register
-from hal.sim_world import SimWorld
+from hal.jit import kernel
+from hal.sim_world import SensingWorld, SimWorld, transform_points
 
 __all__ = ["EmulatedUnit", "EmulatorStats", "SkinEmulator", "open_emulator_buses"]
 
@@ -126,6 +134,7 @@ class EmulatorStats:
         corrupted: frames sent with a flipped bit.
         send_errors: exceptions from ``bus.send`` (the frame counts as dropped).
         rays: rays cast.
+        recast: rays of the sensing world cast again at the robot's meshes.
 
     """
 
@@ -136,6 +145,7 @@ class EmulatorStats:
     corrupted: int = 0
     send_errors: int = 0
     rays: int = 0
+    recast: int = 0
 
     @property
     def frames(self) -> int:
@@ -228,6 +238,13 @@ class SkinEmulator:
         corrupt_rate: probability that a frame gets one flipped bit (mutable attribute).
         firmware_version: STATUS bytes 2-3.
         owns_buses: :meth:`close` shuts the buses down.
+        fov: full cone angle (rad) of every sensor's field of view (0: pencil beams).
+        fov_rays: rays sampling each cone besides the beam.
+        rays: ``sensing`` (the world's sensing world), ``meshes`` (the robot's collision meshes
+            in the world's pybullet client) or ``auto`` (the sensing world if there is one).
+
+    Raises:
+        ValueError: a bad cone, ``rays`` value, unit or bus index.
 
     """
 
@@ -246,10 +263,20 @@ class SkinEmulator:
         owns_buses: bool = False,
         fov: float = 0.0,
         fov_rays: int = 0,
+        rays: str = "auto",
     ) -> None:
         if fov < 0.0 or fov >= math.pi or fov_rays < 0:
             raise ValueError(f"field of view {fov} rad with {fov_rays} rays is not a cone")
+        if rays not in ("auto", "sensing", "meshes"):
+            raise ValueError(f"rays must be 'auto', 'sensing' or 'meshes', got {rays!r}")
+        sensing = getattr(world, "sensing", None)
+        if rays == "sensing" and sensing is None:
+            raise ValueError("rays='sensing' needs a world with a sensing world (enable_sensing)")
         self.world = world
+        #: where the rays are cast: ``sensing`` (the world's sensing world: primitive shapes,
+        #: the robot as its capsule proxy, closed forms) or ``meshes`` (the world's pybullet
+        #: client: the robot's real collision meshes, about 20x slower per ray)
+        self.rays = "sensing" if rays == "sensing" or (rays == "auto" and sensing) else "meshes"
         #: full cone angle (rad) of every sensor's field of view, sampled by ``fov_rays`` rays
         #: on a cone at 0.7 x the half angle around the beam (0 rays: a pencil beam). Like a
         #: real time-of-flight sensor, a reading is the range of the nearest target in the
@@ -308,37 +335,65 @@ class SkinEmulator:
         ]
         # a link to run pybullet's forward kinematics through (any link updates all of them)
         self._fk_link = max(max((u.link_index for u in self.units), default=0), 0)
+        # what a hit on the robot itself and on the floor are (the sensing world reports the
+        # same body ids as the world it mirrors)
+        self._sensing: SensingWorld | None = world.sensing if self.rays == "sensing" else None
+        self._robot = world.robot
+        self._floor = -2 if world.floor_body is None else world.floor_body
+        # the links the rays need from sense_poses (row link + 1 of its poses)
+        self._upto = max((u.link_index for u in self.units), default=-1)
         self._u_bus = [u.bus for u in self.units]
         self._u_link = [u.link_index for u in self.units]
         self._u_n = [u.n_sensors for u in self.units]
-        self._u_par = [
-            (
-                [float(x) for x in u.max_range],
-                [float(x) for x in u.min_range],
-                [float(x) for x in u.resolution],
-                [float(x) for x in u.noise_sigma],
-            )
-            for u in self.units
-        ]
-        # per unit, each sensor's ray (origin -> origin + max_range * beam) in the inertial
-        # frame of its link, as plain lists for rayTestBatch(parentLinkIndex=link)
+        # per unit, each sensor's rays (origin -> origin + max_range * direction): for the
+        # sensing world, starts and ends in the URDF link frame (placed in the world each
+        # tick); for the meshes, in the inertial frame of its link, as plain lists for
+        # rayTestBatch(parentLinkIndex=link)
+        self._u_start: list[FloatArray] = []
+        self._u_stop: list[FloatArray] = []
         self._u_from: list[list[list[float]]] = []
         self._u_to: list[list[list[float]]] = []
         inertial: dict[int, tuple[FloatArray, FloatArray]] = {}
         m = 1 + self.fov_rays  # rays per sensor: the beam, then the cone's
         for k, u in enumerate(self.units):
-            if u.link_index not in inertial:
-                inertial[u.link_index] = self._inertial_frame(u.link_index)
-            p_i, R_i = inertial[u.link_index]
             a = self._u_a[k] / np.linalg.norm(self._u_a[k], axis=1, keepdims=True)
             dirs = _cone_directions(a, 0.7 * self.fov / 2.0, self.fov_rays)  # (n, m, 3)
             p = np.repeat(self._u_p[k], m, axis=0)
             rng = np.repeat(np.asarray(u.max_range, float), m)[:, None]
-            start = (p - p_i) @ R_i  # R_iᵀ (x - p_i), row by row
-            stop = (p + rng * dirs.reshape(-1, 3) - p_i) @ R_i
-            self._u_from.append(start.tolist())
-            self._u_to.append(stop.tolist())
+            stop = p + rng * dirs.reshape(-1, 3)
+            if self.rays == "sensing":
+                self._u_start.append(np.ascontiguousarray(p))
+                self._u_stop.append(np.ascontiguousarray(stop))
+                continue
+            if u.link_index not in inertial:
+                inertial[u.link_index] = self._inertial_frame(u.link_index)
+            p_i, R_i = inertial[u.link_index]
+            self._u_from.append(((p - p_i) @ R_i).tolist())  # R_iᵀ (x - p_i), row by row
+            self._u_to.append(((stop - p_i) @ R_i).tolist())
         self._rays_per_sensor = m
+        n_all = m * sum(self._u_n)
+        self._ray_s = np.zeros((n_all, 3))
+        self._ray_e = np.zeros((n_all, 3))
+        self._hit_body = np.full(n_all, -1, dtype=np.int64)
+        self._doubt = np.zeros(n_all, dtype=np.int64)
+        self._hit_frac = np.ones(n_all)
+        self._codes = np.zeros(max(n_all // m, 1), dtype=np.int64)
+        # every sensor's (max_range, min_range, resolution, noise_sigma) in unit order, and each
+        # unit's first row
+        self._par = (
+            np.column_stack(
+                [
+                    np.concatenate([u.max_range for u in self.units]),
+                    np.concatenate([u.min_range for u in self.units]),
+                    np.concatenate([u.resolution for u in self.units]),
+                    np.concatenate([u.noise_sigma for u in self.units]),
+                ]
+            ).astype(float)
+            if nu
+            else np.zeros((0, 4))
+        )
+        self._u_off = [int(x) for x in np.cumsum([0, *self._u_n[:-1]])] if nu else []
+        self._warm_up()
 
         # schedules (s): per stream a heap of (next due time, unit); phases set at the first
         # tick. A unit's period is the same for every one of its due times.
@@ -382,6 +437,17 @@ class SkinEmulator:
         self._last_t = -math.inf
 
     # -- helpers -----------------------------------------------------------------------------
+    def _warm_up(self) -> None:
+        """Compile (or load from numba's cache) the hot path's kernels now, not in a cycle."""
+        bodies, frac, flags = np.zeros(1, dtype=np.int64), np.ones(1), np.zeros(1, dtype=np.int64)
+        empty = np.zeros(0, dtype=np.int64)
+        _readings(bodies, frac, 1, 0, 0, empty, empty, np.zeros(0), np.zeros((1, 4)), bodies)
+        if self._sensing is not None:
+            pts = np.zeros((1, 3))
+            poses = np.array([[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]])
+            transform_points(poses, 0, pts, pts)
+            self._sensing.ray_test(pts, pts + 1.0, bodies, frac, flags)
+
     def unit_index(self, bus: int, unit_id: int) -> int:
         """Index in :attr:`units` of ``unit_id`` on bus index ``bus``; KeyError if none."""
         for k, u in enumerate(self.units):
@@ -502,15 +568,8 @@ class SkinEmulator:
         got = cache.get(link_index)
         if got is not None:
             return got
-        w = self.world
-        if link_index < 0:
-            pos, orn = pb.getBasePositionAndOrientation(w.robot, physicsClientId=w.client)
-        else:
-            st = pb.getLinkState(
-                w.robot, link_index, computeForwardKinematics=1, physicsClientId=w.client
-            )
-            pos, orn = st[4], st[5]  # URDF link frame, not the inertial frame (0, 1)
-        R = np.array(pb.getMatrixFromQuaternion(orn, physicsClientId=w.client)).reshape(3, 3)
+        pos, orn = self.world.link_frame(link_index)  # URDF frame, not the inertial one
+        R = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
         out = (np.array(pos), R)
         cache[link_index] = out
         return out
@@ -521,20 +580,100 @@ class SkinEmulator:
         active = [k for k in due if k not in silent and bus_of[k] not in quiet]
         if not active:
             return
+        n_rays = (
+            self._cast_sensing(active) if self._sensing is not None else self._cast_meshes(active)
+        )
+        self.stats.rays += n_rays
+        n_of = self._u_n
+        noise = self._noise_rng.standard_normal(n_rays // self._rays_per_sensor)
+        codes = self._codes
+        _readings(
+            self._hit_body,
+            self._hit_frac,
+            self._rays_per_sensor,
+            self._robot,
+            self._floor,
+            np.array([self._u_off[k] for k in active], dtype=np.int64),
+            np.array([n_of[k] for k in active], dtype=np.int64),
+            noise,
+            self._par,
+            codes,
+        )
+        out = codes[: len(noise)].tolist()
+        stuck = self.stuck_sensors
+        i = 0
+        for k in active:  # noise in unit order, as the units are due
+            n = n_of[k]
+            unit_codes = out[i : i + n]
+            if stuck:
+                first = self.units[k].first_index
+                for s in range(n):
+                    if (first + s) in stuck:
+                        unit_codes[s] = DIST_FAULT
+            self._send_unit_prox(t, k, unit_codes)
+            i += n
+
+    def _cast_sensing(self, active: list[int]) -> int:
+        """Ray-cast the active units in the sensing world; returns the number of rays.
+
+        One forward-kinematics query gives the link poses (bringing pybullet's own link
+        transforms up to date too) and moves the robot's proxy; the units' rays, stored in
+        their links' URDF frames, are placed in the world and cast in closed form
+        (:meth:`SensingWorld.ray_test`). The proxy's capsules contain the robot's collision
+        meshes, so a ray that meets none of them meets no mesh; those that meet one first
+        (``doubt``, a few in a hundred) are cast again at the real meshes in the world's
+        pybullet client, whose answer is then the ``meshes`` one. A ray that starts inside a
+        capsule ignores it, as Bullet does, and so the meshes within: near a joint a sensor
+        may sit inside its neighbour's capsule, and its rays are not cast again for that (in
+        the bench scenarios none of them would have met the robot). Hits land in
+        ``_hit_body``/``_hit_frac``, in unit order.
+        """
+        sw = self._sensing
+        assert sw is not None
+        poses = self.world.sense_poses(self._upto)
+        bs, be = self._ray_s, self._ray_e
+        n = 0
+        for k in active:
+            link = self._u_link[k]
+            start = self._u_start[k]
+            j = n + len(start)
+            transform_points(poses, link + 1, start, bs[n:j])
+            transform_points(poses, link + 1, self._u_stop[k], be[n:j])
+            n = j
+        bodies, frac, doubt = self._hit_body, self._hit_frac, self._doubt
+        sw.ray_test(bs[:n], be[:n], bodies, frac, doubt)
+        again = np.flatnonzero(doubt[:n])
+        if len(again):
+            hits = pb.rayTestBatch(
+                bs[again].tolist(), be[again].tolist(), physicsClientId=self.world.client
+            )
+            bodies[again] = [h[0] for h in hits]
+            frac[again] = [h[2] if h[0] >= 0 else 1.0 for h in hits]
+            self.stats.recast += len(again)
+        return n
+
+    def _cast_meshes(self, active: list[int]) -> int:
+        """Ray-cast the active units at the robot's real meshes; returns the number of rays.
+
+        pybullet places the rays itself, in each link's inertial frame, one ``rayTestBatch``
+        per link among the units. Hits land in ``_hit_body``/``_hit_frac``, in unit order.
+        """
         w = self.world
-        link_of, n_of = self._u_link, self._u_n
+        link_of = self._u_link
+        m = self._rays_per_sensor
         # After stepSimulation, pybullet's link transforms and collision shapes lag the joint
         # positions by one step until a forward-kinematics pass; one pass updates every link
         # (resetJointState, the kinematic world, makes one itself; a second costs ~2 µs).
         pb.getLinkState(
             w.robot, self._fk_link, computeForwardKinematics=1, physicsClientId=w.client
         )
-        # one rayTestBatch per link, in the link's inertial frame (pybullet places the rays)
-        hits_of: dict[int, Sequence[Any]] = {}
+        at: dict[int, int] = {}  # each unit's first ray in unit order
+        n = 0
         by_link: dict[int, list[int]] = {}
         for k in active:
+            at[k] = n
+            n += m * self._u_n[k]
             by_link.setdefault(link_of[k], []).append(k)
-        n_rays = 0
         for link, ks in by_link.items():
             if len(ks) == 1:
                 froms, tos = self._u_from[ks[0]], self._u_to[ks[0]]
@@ -550,47 +689,14 @@ class SkinEmulator:
                 parentLinkIndex=link,
                 physicsClientId=w.client,
             )
-            m = self._rays_per_sensor
-            if len(ks) == 1:
-                hits_of[ks[0]] = hits
-            else:
-                i = 0
-                for k in ks:
-                    hits_of[k] = hits[i : i + m * n_of[k]]
-                    i += m * n_of[k]
-            n_rays += len(hits)
-        self.stats.rays += n_rays
-        m = self._rays_per_sensor
-        robot = w.robot
-        floor = -2 if w.floor_body is None else w.floor_body
-        noise = self._noise_rng.standard_normal(n_rays // m).tolist()
-        stuck = self.stuck_sensors
-        i = 0
-        for k in active:  # noise in unit order, as the units are due
-            mx, mn, res, sig = self._u_par[k]
-            first = self.units[k].first_index
-            codes: list[int] = []
-            hk = hits_of[k]
-            for s in range(n_of[k]):
-                h = hk[m * s]
-                if m > 1:  # the nearest hit in the cone; off-axis self-hits are ignored
-                    for j in range(m * s + 1, m * s + m):
-                        hj = hk[j]
-                        b = hj[0]
-                        if b >= 0 and b != robot and b != floor and (h[0] < 0 or hj[2] < h[2]):
-                            h = hj
-                if stuck and (first + s) in stuck:
-                    codes.append(DIST_FAULT)
-                elif h[0] < 0:
-                    codes.append(DIST_FREE)
-                else:
-                    d = h[2] * mx[s] + sig[s] * noise[i]
-                    r = res[s]
-                    d = round(d / r) * r
-                    d = mn[s] if d < mn[s] else (mx[s] if d > mx[s] else d)
-                    codes.append(round(d * 1000.0))
-                i += 1
-            self._send_unit_prox(t, k, codes)
+            i = 0
+            for k in ks:
+                r = m * self._u_n[k]
+                j = at[k]
+                self._hit_body[j : j + r] = [h[0] for h in hits[i : i + r]]
+                self._hit_frac[j : j + r] = [h[2] for h in hits[i : i + r]]
+                i += r
+        return n
 
     def _unit_active(self, k: int) -> bool:
         return k not in self.silent_units and self._u_bus[k] not in self.quiet_buses
@@ -688,8 +794,13 @@ class SkinEmulator:
         data = f.data
         tab = CRC8_TABLE
         r = self._prefix[f.arbitration_id]
-        for i in range(7):
-            r = tab[r ^ data[i]]
+        r = tab[r ^ data[0]]  # unrolled: the loop costs as much again
+        r = tab[r ^ data[1]]
+        r = tab[r ^ data[2]]
+        r = tab[r ^ data[3]]
+        r = tab[r ^ data[4]]
+        r = tab[r ^ data[5]]
+        r = tab[r ^ data[6]]
         data[7] = r ^ 0xFF
         if self.drop_rate > 0.0 and self._fault_rng.random() < self.drop_rate:
             self.stats.dropped += 1
@@ -744,3 +855,47 @@ def _cone_directions(axes: FloatArray, half_angle: float, n: int) -> FloatArray:
             )
             out[i, 1 + j] = d / np.linalg.norm(d)
     return out
+
+
+@kernel
+def _readings(
+    bodies: NDArray[np.int64],
+    fractions: FloatArray,
+    m: int,
+    robot: int,
+    floor: int,
+    offsets: NDArray[np.int64],
+    counts: NDArray[np.int64],
+    noise: FloatArray,
+    par: FloatArray,
+    out: NDArray[np.int64],
+) -> None:
+    """Distance codes of the active units' sensors from their rays' hits, in unit order.
+
+    Sensor ``s`` owns rays ``m s .. m s + m - 1``: its beam, then its cone. Its hit is the
+    beam's, or a nearer cone ray's that hit neither the robot nor the floor; no hit reads
+    ``DIST_FREE``, a hit ``fraction * max_range + sigma * noise[s]`` (m) quantised to the
+    resolution (round half to even), clamped to ``[min_range, max_range]``, in mm. Unit ``u``'s
+    sensors take rows ``offsets[u]..`` of ``par`` (max_range, min_range, resolution, sigma).
+    """
+    s = 0
+    for u in range(offsets.shape[0]):
+        for q in range(counts[u]):
+            p = offsets[u] + q
+            j0 = m * s
+            hb = bodies[j0]
+            hf = fractions[j0]
+            for j in range(j0 + 1, j0 + m):
+                b = bodies[j]
+                if b >= 0 and b != robot and b != floor and (hb < 0 or fractions[j] < hf):
+                    hb = b
+                    hf = fractions[j]
+            if hb < 0:
+                out[s] = DIST_FREE
+            else:
+                mx, mn, res = par[p, 0], par[p, 1], par[p, 2]
+                d = hf * mx + par[p, 3] * noise[s]
+                d = np.rint(d / res) * res
+                d = mn if d < mn else (mx if d > mx else d)
+                out[s] = np.int64(np.rint(d * 1000.0))
+            s += 1

@@ -8,6 +8,9 @@ between the robot's collision shapes and the obstacles), never from what the con
 Timeline: the skin powers up and the arm holds ``q0`` for a short warm-up with the obstacles at
 their ``t = 0`` positions (so every sensor has reported once); scenario time 0 is the moment the
 goal is sent.
+
+The ground truth (closest points, tens of µs per query) is not queried every cycle when it
+provably cannot matter: see :class:`ClearanceMonitor` for the schedule and its guarantee.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -32,6 +36,95 @@ HOLD_S = 0.5
 WARMUP_S = 0.1
 #: clearances are measured up to this distance (m); farther is reported as this value
 CLEARANCE_CAP = 1.0
+#: below this clearance (m) the ground truth matches a query every cycle: see
+#: :class:`ClearanceMonitor`
+EXACT_BELOW = 0.20
+#: tolerance (m) of that match, and the clearance a skipped cycle has at least
+CLEARANCE_TOL = 1e-4
+
+
+class ClearanceMonitor:
+    """The ground-truth clearance, queried only in the cycles where it could matter.
+
+    After a query at cycle ``e`` gave ``c_e`` (``CLEARANCE_CAP`` meaning "at least that"), the
+    clearance of a later cycle ``k`` is at least ``lb = c_e - D_arm - D_obs``:
+
+    * ``D_arm = sum_j r_j |q_j(k) - q_j(e)|`` bounds how far any point of the robot's collision
+      geometry moved (:meth:`hal.sim_world.SimWorld.motion_bound`: ``r_j`` bounds, in every
+      configuration, the distance from joint ``j``'s axis of the points it moves; integrate
+      along the straight joint-space segment), from the simulator's joint positions read each
+      cycle (every movable joint, the fingers included);
+    * ``D_obs = max_o |p_o(k) - p_o(e)|`` bounds how far any obstacle moved (they translate);
+    * the distance between two rigid sets changes by at most the sum of their displacements.
+
+    Cycle ``k`` is skipped only when ``lb > max(min(EXACT_BELOW, m) - tol, tol)``, ``m`` being
+    the smallest clearance queried so far and ``tol = CLEARANCE_TOL`` (0.1 mm, which lets a
+    resting arm's numerical jitter skip). A skipped cycle's clearance is thus above ``tol`` and
+    above ``min(EXACT_BELOW, m) - tol``, which guarantees, compared with a query every cycle:
+
+    * ``collisions`` (cycles with clearance <= 0) is the same: no such cycle is skipped;
+    * ``min_clearance`` is the same to within ``tol`` when below ``EXACT_BELOW`` (were the
+      cycle of the true minimum skipped, it would lie above the running ``m`` less ``tol``);
+      otherwise both are above ``EXACT_BELOW - tol`` and the reported one, the smallest
+      queried value, bounds the true one from above.
+
+    The plot shows the queried cycles only (:attr:`queried`).
+
+    Args:
+        world: the simulation (``hal.sim_world.SimWorld``) whose obstacles are measured.
+        n: cycles that will be sampled (sizes the record).
+        moving: indices of the world's obstacles that move (the others are not compared).
+        every_cycle: query every cycle (the reference the schedule is tested against).
+    """
+
+    def __init__(
+        self, world: Any, n: int, moving: list[int] | None = None, every_cycle: bool = False
+    ) -> None:
+        self.world = world
+        self.every_cycle = every_cycle
+        ids, r = world.motion_bound()
+        self._ids: list[int] = list(ids)
+        self._r: list[float] = [float(x) for x in r]
+        obstacles = list(world.obstacles)
+        self._moving = [obstacles[i] for i in (range(len(obstacles)) if moving is None else moving)]
+        self._q: list[float] = []
+        self._p: list[np.ndarray] = []
+        self._c = 0.0
+        #: smallest clearance queried so far (m; +inf before the first query)
+        self.best = math.inf
+        #: per sampled cycle, the clearance (m) where it was queried, else NaN
+        self.clearance = np.full(n, np.nan)
+        #: per sampled cycle, the lower bound (m) that let it be skipped, else NaN
+        self.bound = np.full(n, np.nan)
+        #: per sampled cycle, True where the ground truth was queried
+        self.queried = np.zeros(n, dtype=bool)
+        self.collisions = 0
+
+    def sample(self, k: int) -> None:
+        """Cycle ``k``: query the clearance unless the bound proves it cannot matter."""
+        w = self.world
+        q = w.joint_positions(self._ids)
+        if self._q and not self.every_cycle:
+            lb = self._c
+            for r, a, b in zip(self._r, q, self._q, strict=True):
+                lb -= r * abs(a - b)
+            moved = 0.0
+            for ob, p in zip(self._moving, self._p, strict=True):
+                d = ob.position - p
+                moved = max(moved, math.sqrt(float(d @ d)))
+            lb -= moved
+            if lb > max(min(EXACT_BELOW, self.best) - CLEARANCE_TOL, CLEARANCE_TOL):
+                self.bound[k] = lb
+                return
+        c = float(w.min_clearance(CLEARANCE_CAP))
+        self._c = c
+        self._q = q
+        self._p = [ob.position.copy() for ob in self._moving]
+        self.best = min(self.best, c)
+        self.clearance[k] = c
+        self.queried[k] = True
+        if c <= 0.0:
+            self.collisions += 1
 
 
 @dataclass
@@ -116,17 +209,20 @@ def _run(
         pass
     n = round(sc.duration / period)
     ts = np.zeros(n)
-    clearance = np.zeros(n)
-    err = np.zeros(n)
+    moving = [i for i, ob in enumerate(sc.obstacle) if ob.moves]
+    truth = ClearanceMonitor(world, n, moving) if bodies else None
     compute = np.zeros(n)
-    goal_p = np.array(sc.goal.position)
+    tool = np.zeros((n, 3))
     stats = daemon.stats
     misses = 0
+    # the moving obstacles' centres at every cycle, computed once
+    paths = [
+        (bodies[i], np.array([sc.obstacle[i].position_at(k * period) for k in range(n)]))
+        for i in moving
+    ]
     for k in range(n):
-        t = k * period
-        for ob, body in zip(sc.obstacle, bodies, strict=True):
-            if ob.moves:
-                world.move_obstacle(body, ob.position_at(t))
+        for body, path in paths:
+            world.move_obstacle(body, path[k])
         before = stats.count
         daemon.cycle()
         if stats.count > before:
@@ -135,15 +231,16 @@ def _run(
             if c > period:
                 misses += 1
         ts[k] = daemon.t - t0
-        clearance[k] = world.min_clearance(CLEARANCE_CAP) if bodies else math.inf
-        p, _ = daemon.c.kin.tool_pose()
-        err[k] = float(np.linalg.norm(p - goal_p))
+        if truth is not None:
+            truth.sample(k)
+        tool[k] = daemon.c.kin.tool_pose()[0]
+    err = np.linalg.norm(tool - np.array(sc.goal.position), axis=1)
     within = err <= sc.goal.tolerance
     hold = round(HOLD_S / period)
     reached, t_goal = _first_hold(within, hold, ts)
     comp = compute[compute > 0]
     p50, p99 = (np.percentile(comp, [50, 99]) * 1e6) if len(comp) else (0.0, 0.0)
-    min_clear = float(np.min(clearance)) if bodies else CLEARANCE_CAP
+    min_clear = truth.best if truth is not None else CLEARANCE_CAP
     result = BenchResult(
         name=sc.name,
         controller=controller,
@@ -151,7 +248,7 @@ def _run(
         time_to_goal=t_goal,
         final_error=float(err[-1]),
         min_clearance=min_clear,
-        collisions=int(np.sum(clearance <= 0.0)) if bodies else 0,
+        collisions=truth.collisions if truth is not None else 0,
         # what was commanded, from the daemon's own monitor (the warm-up holds at rest)
         max_velocity_ratio=daemon.monitor.max_velocity_ratio,
         max_acceleration_ratio=daemon.monitor.max_acceleration_ratio,
@@ -166,7 +263,7 @@ def _run(
             sc,
             controller,
             ts,
-            clearance,
+            truth.clearance if truth is not None else np.full(n, np.nan),
             err,
             daemon.mode,
         )
@@ -200,8 +297,9 @@ def _plot(
 
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, (ax1, ax2) = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
-    if np.isfinite(clearance).any():
-        ax1.plot(ts, clearance * 100, color="tab:red")
+    queried = np.isfinite(clearance)  # the ground truth's queried cycles only
+    if queried.any():
+        ax1.plot(ts[queried], clearance[queried] * 100, color="tab:red")
         ax1.axhline(2.0, color="grey", ls="--", lw=0.8, label="2 cm")
         ax1.axhline(0.0, color="black", lw=0.8)
         ax1.legend(loc="upper right")

@@ -6,8 +6,11 @@ point cloud, the sensor arrays), so the cycle itself only fills arrays in place.
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from hal.interface import ArmBackend, RobotSpec
 from hal.registry import backend_class
@@ -15,14 +18,19 @@ from skind.config import SkindConfig
 from skind.control.base import Controller, ControlStatus
 from skind.control.body import BodyModel
 from skind.control.factory import make_controller
+from skind.control.params import BodyConfig
 from skind.control.task import TaskRef
 from skind.errors import ConfigError
 from skind.kinematics import Kinematics, resolve_urdf
 from skind.limiter import Limiter
-from skind.localization import SkinPerception
+from skind.localization import CapsuleSelfFilter, SkinPerception
+from skind.self_filter import own_capsules
 from skind.skin_layout import ResolvedLayout, make_emulator, resolve_layout
 from skind.tracking import GoalTracker
 from skind.types import ObstacleCloud
+
+if TYPE_CHECKING:
+    from hal.sim_world import ProxyCapsule
 
 
 def robot_spec(cfg: SkindConfig) -> RobotSpec:
@@ -115,10 +123,10 @@ def build_components(cfg: SkindConfig, recorder: Any = None) -> Components:
     layout = resolve_layout(cfg.skin, links=links)
     cloud = ObstacleCloud(capacity=max(512, layout.n_sensors))
     margin = r.body.self_filter_margin
-
-    def self_filter(points: Any) -> Any:
-        return body.points_inside(points, margin)
-
+    # the capsule self filter, run inside the localizer's compiled cycle; a sensor ignores the
+    # capsules of its own link that contain it (skind.self_filter)
+    own = own_capsules(r.body, layout.sensor_link, layout.sensor_mount[:, :3, 3], margin)
+    self_filter = CapsuleSelfFilter(body, margin, own=own)
     perception = SkinPerception.from_layout(layout, kin, cloud, self_filter=self_filter)
     perception.localizer.memory_s = cfg.skin.memory_s
     controller = make_controller(
@@ -150,6 +158,43 @@ def build_components(cfg: SkindConfig, recorder: Any = None) -> Components:
     return comps
 
 
+def sensing_proxy(body: BodyConfig, kin: Kinematics, links: Collection[str]) -> list[ProxyCapsule]:
+    """The body capsules as the sensing world's robot proxy, in plain types for hal.
+
+    Each capsule is expressed in the frame of a link the simulated robot has (``links``): its
+    own, or else a URDF link frame moved by the same joint. The capsules contain the links'
+    collision meshes (``CapsuleConfig.radius``), which the skin emulator relies on to know
+    which rays may meet the robot.
+
+    Raises:
+        ConfigError: a capsule's frame is not in the model or no simulated link carries it.
+
+    """
+    model = kin.model
+    out: list[ProxyCapsule] = []
+    for i, cap in enumerate(body.capsules):
+        a, b = np.asarray(cap.a, dtype=float), np.asarray(cap.b, dtype=float)
+        name = cap.link
+        if name not in links:
+            if not model.existFrame(name):
+                raise ConfigError(None, f"robot.body.capsules[{i}].link", f"{name!r} not found")
+            frame = model.frames[model.getFrameId(name)]
+            hosts = [
+                f for f in model.frames if f.name in links and f.parentJoint == frame.parentJoint
+            ]
+            if not hosts:
+                raise ConfigError(
+                    None,
+                    f"robot.body.capsules[{i}].link",
+                    f"{name!r}: no link of the simulated robot moves with it",
+                )
+            to_host = hosts[0].placement.inverse() * frame.placement
+            R, p = np.asarray(to_host.rotation), np.asarray(to_host.translation)
+            a, b, name = R @ a + p, R @ b + p, hosts[0].name
+        out.append((name, tuple(a.tolist()), tuple(b.tolist()), float(cap.radius)))
+    return out
+
+
 def emulator_mode(cfg: SkindConfig) -> str:
     """``world``, ``kinematic`` or ``off``: who produces skin frames (see HalConfig)."""
     mode = cfg.hal.skin_emulator
@@ -162,7 +207,9 @@ def attach_emulator(comps: Components, cfg: SkindConfig) -> None:
     """Create the emulated skin once the arm is configured (the pybullet world exists then).
 
     ``world`` ray-casts in the arm backend's own world; ``kinematic`` builds a kinematic-only
-    world whose joints follow the measured state every cycle.
+    world whose joints follow the measured state every cycle. Either world gets a sensing world
+    (:meth:`hal.sim_world.SimWorld.enable_sensing`) whose robot is :func:`sensing_proxy`: the
+    emulator's rays hit primitive shapes only.
     """
     mode = emulator_mode(cfg)
     if mode == "off" or comps.layout is None:
@@ -176,6 +223,8 @@ def attach_emulator(comps: Components, cfg: SkindConfig) -> None:
                 f"'world' needs a backend with a simulated world; {comps.arm.name!r} has none "
                 "(use 'kinematic')",
             )
+        if hasattr(world, "enable_sensing") and world.sensing is None:
+            world.enable_sensing(sensing_proxy(cfg.robot.body, comps.kin, world.link_index))
         comps.emulator = make_emulator(comps.layout, world, cfg.skin)
         return
     from hal.sim_world import SimWorld
@@ -183,5 +232,6 @@ def attach_emulator(comps: Components, cfg: SkindConfig) -> None:
     spec = comps.arm.robot
     kworld = SimWorld(spec.urdf, spec.joints, spec.q_home, time_step=spec.period, kinematic=True)
     comps.extras.append(kworld)
+    kworld.enable_sensing(sensing_proxy(cfg.robot.body, comps.kin, kworld.link_index))
     comps.kinematic_world = kworld
     comps.emulator = make_emulator(comps.layout, kworld, cfg.skin)

@@ -10,7 +10,9 @@ import pytest
 from can.interfaces import virtual
 
 from hal.sim_world import SimWorld
+from skind.builder import sensing_proxy
 from skind.config import PANDA_Q_READY
+from skind.control.params import BodyConfig
 from skind.kinematics import Kinematics, resolve_urdf
 from skind.skin_layout import SkinConfig
 
@@ -41,9 +43,17 @@ def kin() -> Kinematics:
     return Kinematics(URDF, JOINTS)
 
 
+@pytest.fixture(params=["sensing", "meshes"])
+def rays(request: pytest.FixtureRequest) -> str:
+    """Where the emulator casts its rays: the sensing world (default) or the real meshes."""
+    return str(request.param)
+
+
 @pytest.fixture
-def world() -> Iterator[SimWorld]:
+def world(kin: Kinematics) -> Iterator[SimWorld]:
+    """A kinematic world with a sensing world whose robot is the daemon's capsule proxy."""
     w = SimWorld(resolve_urdf(URDF), JOINTS, Q_HOME.tolist(), kinematic=True)
+    w.enable_sensing(sensing_proxy(BodyConfig(), kin, w.link_index))
     try:
         yield w
     finally:

@@ -13,7 +13,9 @@ import pytest
 from drivers.skin_can import DIST_FAULT, FrameType, encode_prox, split_id
 from hal.sim_world import SimWorld
 from hal.skin import SkinSource
-from hal.skin_emulator import SkinEmulator, open_emulator_buses
+from hal.skin_emulator import EmulatedUnit, SkinEmulator, open_emulator_buses
+from skind.builder import sensing_proxy
+from skind.control.params import BodyConfig
 from skind.kinematics import Kinematics, resolve_urdf
 from skind.localization import UNKNOWN, Localizer
 from skind.skin_layout import (
@@ -83,8 +85,8 @@ class Rig:
 
 
 @pytest.fixture
-def rig(world: SimWorld, kin: Kinematics, skin_cfg: SkinConfig) -> Iterator[Rig]:
-    r = Rig(world, kin, skin_cfg, seed=3)
+def rig(world: SimWorld, kin: Kinematics, skin_cfg: SkinConfig, rays: str) -> Iterator[Rig]:
+    r = Rig(world, kin, skin_cfg, seed=3, rays=rays)
     try:
         yield r
     finally:
@@ -323,15 +325,21 @@ def test_make_emulator_from_the_configuration(world: SimWorld, skin_cfg: SkinCon
         src.close()
 
 
-def test_readings_follow_the_links_of_a_dynamic_world(skin_cfg: SkinConfig) -> None:
-    """The emulator's rays ride on pybullet's own link transforms: after physics steps (the
+def test_readings_follow_the_links_of_a_dynamic_world(
+    skin_cfg: SkinConfig, kin: Kinematics, rays: str
+) -> None:
+    """The emulator's rays follow pybullet's own link transforms: after physics steps (the
     ``world`` mode, not teleported joints) its readings match world-frame ray casts from the
-    sensors' URDF-frame poses (to a mm: poses are float32 in pybullet, which a ray grazing a
-    surface can turn into a little more, hence the 1 % allowance)."""
+    sensors' URDF-frame poses at the real world, robot meshes included, whether it casts there
+    or in the sensing world (to a mm: poses are float32 in pybullet and Bullet's convex casts
+    stop up to about a millimetre short of a surface, more along a grazing ray, where the
+    sensing world's closed forms are exact, hence the 2 % allowance)."""
     import dataclasses
 
     layout = resolve_layout(skin_cfg)
     world = SimWorld(resolve_urdf(URDF), JOINTS, Q_HOME.tolist(), kinematic=False)
+    if rays == "sensing":
+        world.enable_sensing(sensing_proxy(BodyConfig(), kin, world.link_index))
     listen = [can.Bus(b.channel, interface="virtual") for b in layout.buses]
     emu: SkinEmulator | None = None
     try:
@@ -342,15 +350,26 @@ def test_readings_follow_the_links_of_a_dynamic_world(skin_cfg: SkinConfig) -> N
             for u in emulated_units(layout, world.link_index)
         ]
         emu = SkinEmulator(
-            world, units, open_emulator_buses([b.channel for b in layout.buses]), owns_buses=True
+            world,
+            units,
+            open_emulator_buses([b.channel for b in layout.buses]),
+            owns_buses=True,
+            rays=rays,
         )
+        assert emu.rays == rays
+
+        def cast(o: np.ndarray, e: np.ndarray) -> tuple[int, float]:
+            # the real world, meshes and all: what either kind of emulator must report
+            h = pb.rayTestBatch([o.tolist()], [e.tolist()], physicsClientId=world.client)[0]
+            return int(h[0]), float(h[2])
+
         row_of = {}
         row = 0
         for u in emu.units:
             row_of[(u.bus, u.unit_id)] = (row, u)
             row += u.n_sensors
         diffs: list[int] = []
-        free = 0
+        free = grazing = 0
         for k in range(300):
             world.command_velocity([0.8, -0.5, 0.6, 0.7, -0.9, 0.8, 1.2], [87.0] * 7)
             world.step()
@@ -367,20 +386,21 @@ def test_readings_follow_the_links_of_a_dynamic_world(skin_cfg: SkinConfig) -> N
                         j = 2 * (s - 3 * bank)
                         code = int.from_bytes(m.data[j : j + 2], "little")
                         o, e = origins[first + s], beams[first + s] * u.max_range[s]
-                        h = pb.rayTestBatch(
-                            [o.tolist()], [(o + e).tolist()], physicsClientId=world.client
-                        )[0]
-                        if h[0] < 0 or code == 0xFFFF:
-                            assert code == 0xFFFF and h[0] < 0
-                            free += 1
+                        body, frac = cast(o, o + e)
+                        if body < 0 or code == 0xFFFF:
+                            if code == 0xFFFF and body < 0:
+                                free += 1
+                            else:
+                                grazing += 1  # a hit for one, a miss for the other
                             continue
                         d = min(
-                            max(round(h[2] * u.max_range[s], 3), u.min_range[s]), u.max_range[s]
+                            max(round(frac * u.max_range[s], 3), u.min_range[s]), u.max_range[s]
                         )
                         diffs.append(abs(code - round(d * 1000)))
         err = np.array(diffs)
         assert len(err) > 300 and free > 300
-        assert np.mean(err <= 1) >= 0.99 and np.median(err) == 0
+        assert np.mean(err <= 1) >= 0.98 and np.median(err) == 0 and np.mean(err) < 0.1
+        assert grazing <= 0.002 * (len(err) + free)
     finally:
         if emu is not None:
             emu.close()
@@ -391,11 +411,11 @@ def test_readings_follow_the_links_of_a_dynamic_world(skin_cfg: SkinConfig) -> N
 
 @pytest.mark.parametrize("fov_deg", [0.0, 25.0])
 def test_field_of_view_sees_an_off_axis_target_at_its_nearest_range(
-    world: SimWorld, kin: Kinematics, skin_cfg: SkinConfig, fov_deg: float
+    world: SimWorld, kin: Kinematics, skin_cfg: SkinConfig, fov_deg: float, rays: str
 ) -> None:
     """A small sphere 7° off a sensor's beam: a pencil beam misses it; a 25° cone reports it
     at its nearest range, never farther than the sphere's surface along the cone."""
-    r = Rig(world, kin, skin_cfg, seed=1, fov=np.radians(fov_deg), fov_rays=6)
+    r = Rig(world, kin, skin_cfg, seed=1, fov=np.radians(fov_deg), fov_rays=6, rays=rays)
     try:
         r.run(0.05)
         s = 120  # a forearm sensor
@@ -414,3 +434,125 @@ def test_field_of_view_sees_an_off_axis_target_at_its_nearest_range(
             assert s in r.cloud.sensor_ids[: r.cloud.n]
     finally:
         r.close()
+
+
+def test_a_unit_on_the_base_link_measures_from_the_base_urdf_frame(
+    world: SimWorld, tag: str, rays: str
+) -> None:
+    """The base's URDF frame is the world origin (pybullet's base pose is its inertial frame,
+    5 cm higher on the Panda): a sensor 0.1 m up the base, looking along +x at a sphere whose
+    near side is 0.3 m away, reads 300 mm in either world."""
+    mount = np.eye(4)
+    mount[:3, :3] = [[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]  # sensor z = base x
+    mount[:3, 3] = (0.2, 0.0, 0.1)
+    unit = EmulatedUnit(
+        unit_id=9,
+        bus=0,
+        link_index=world.link_index["panda_link0"],
+        mount=np.eye(4),
+        sensor_mounts=mount[None],
+        sensor_axis=np.array([[0.0, 0.0, 1.0]]),
+        min_range=np.array([0.02]),
+        max_range=np.array([2.0]),
+        resolution=np.array([0.001]),
+        noise_sigma=np.array([0.0]),
+        first_index=0,
+    )
+    assert unit.link_index == -1
+    world.add_sphere(0.1, (0.6, 0.0, 0.1))
+    channel = f"base-{tag}"
+    listen = can.Bus(channel, interface="virtual")
+    emu = SkinEmulator(world, [unit], open_emulator_buses([channel]), owns_buses=True, rays=rays)
+    try:
+        origins, beams = emu.sensor_poses()
+        np.testing.assert_allclose(origins[0], (0.2, 0.0, 0.1), atol=1e-9)
+        np.testing.assert_allclose(beams[0], (1.0, 0.0, 0.0), atol=1e-9)
+        emu.tick(0.0)
+        codes = []
+        while (m := listen.recv(0.0)) is not None:
+            if split_id(m.arbitration_id)[0] == FrameType.PROX:
+                codes.append(int.from_bytes(m.data[0:2], "little"))
+        assert codes and abs(codes[0] - 300) <= 1
+    finally:
+        emu.close()
+        listen.shutdown()
+
+
+def test_sensing_rays_need_a_sensing_world(skin_cfg: SkinConfig) -> None:
+    bare = SimWorld(resolve_urdf(URDF), JOINTS, Q_HOME.tolist(), kinematic=True)
+    try:
+        layout = resolve_layout(skin_cfg)
+        with pytest.raises(ValueError, match="sensing world"):
+            SkinEmulator(bare, emulated_units(layout, bare.link_index), [], rays="sensing")
+        with pytest.raises(ValueError, match="rays must be"):
+            SkinEmulator(bare, [], [], rays="bullet")
+        assert SkinEmulator(bare, [], []).rays == "meshes"  # auto: the meshes without one
+    finally:
+        bare.close()
+
+
+def test_sensing_world_reads_what_the_meshes_read(
+    world: SimWorld, skin_cfg: SkinConfig, tag: str
+) -> None:
+    """Two emulators, one casting in the sensing world, one at the robot's meshes, along the same
+    motion among a moving sphere, a box and the floor, noise and faults alike: the same frames
+    but for Bullet's tolerance (its convex casts stop up to about a millimetre short of a
+    surface): nearly every reading equal, the rest within a few mm or a grazing hit/miss. Only
+    the rays the proxy's capsules may stop are cast again at the meshes."""
+    import math
+
+    layout = resolve_layout(skin_cfg)
+    # around the arm, never touched by it (a sensor inside an obstacle reads what Bullet's
+    # convex cast happens to report, see SensingWorld)
+    sphere = world.add_sphere(0.12, (0.0, 0.75, 0.60))
+    world.add_box((0.3, 0.3, 0.02), (0.45, 0.0, 0.02))
+    units = emulated_units(layout, world.link_index)
+    emus: list[SkinEmulator] = []
+    listen: list[list[can.Bus]] = []
+    try:
+        for mode in ("sensing", "meshes"):
+            channels = [f"{b.channel}-{mode}" for b in layout.buses]
+            listen.append([can.Bus(c, interface="virtual") for c in channels])
+            emus.append(
+                SkinEmulator(
+                    world,
+                    units,
+                    open_emulator_buses(channels),
+                    owns_buses=True,
+                    seed=5,
+                    fov=math.radians(25.0),
+                    fov_rays=4,
+                    rays=mode,
+                )
+            )
+            emus[-1].stuck_sensors.add(17)
+        codes: list[list[int]] = [[], []]
+        for k in range(1500):
+            t = k * DT
+            q = Q_HOME + 0.5 * np.sin(np.arange(7) * 0.7 + t * 2.0)
+            world.set_joints(q.tolist())
+            world.move_obstacle(sphere, (0.3 * np.sin(t), 0.75, 0.6))
+            if k % 10 == 0:
+                assert world.min_clearance() > 0.0
+            for i, emu in enumerate(emus):
+                emu.tick(t)
+                for bus in listen[i]:
+                    while (m := bus.recv(0.0)) is not None:
+                        if split_id(m.arbitration_id)[0] == FrameType.PROX:
+                            codes[i] += [
+                                int.from_bytes(m.data[j : j + 2], "little") for j in (0, 2, 4)
+                            ]
+        a, b = np.array(codes[0]), np.array(codes[1])
+        assert len(a) == len(b) > 10000
+        same = a == b
+        close = same | ((a < 0xFFFE) & (b < 0xFFFE) & (np.abs(a - b) <= 3))
+        assert same.mean() > 0.99 and close.mean() > 0.999
+        assert np.sum(b < 0xFFFE) > 0.2 * len(b)  # plenty of hits: robot, sphere, box, floor
+        s = emus[0].stats
+        assert 0 < s.recast < 0.2 * s.rays and s.rays == emus[1].stats.rays
+    finally:
+        for emu in emus:
+            emu.close()
+        for buses in listen:
+            for bus in buses:
+                bus.shutdown()
