@@ -40,14 +40,21 @@ def _inside_own_capsule(
     return np.asarray(foot + out * (body.radius[c] - 0.002))
 
 
-def test_a_point_inside_the_sensors_own_capsule_is_an_obstacle(kin: Kinematics) -> None:
+def _rig(
+    kin: Kinematics,
+) -> tuple[BodyModel, ResolvedLayout, float, np.ndarray, CapsuleSelfFilter]:
+    """The default body and layout at the current pose, and their link-aware filter."""
     cfg = BodyConfig()
     body = BodyModel(kin, cfg)
     body.update(kin)
     lay = resolve_layout(SkinConfig(), links=[f.name for f in kin.model.frames])
     margin = cfg.self_filter_margin
     own = own_capsules(cfg, lay.sensor_link, lay.sensor_mount[:, :3, 3], margin)
-    f = CapsuleSelfFilter(body, margin, own=own)
+    return body, lay, margin, own, CapsuleSelfFilter(body, margin, own=own)
+
+
+def test_a_point_inside_the_sensors_own_capsule_is_an_obstacle(kin: Kinematics) -> None:
+    body, lay, _, own, f = _rig(kin)
     hand = next(
         i for i, link in enumerate(lay.sensor_link) if link == "panda_hand" and own[i].any()
     )
@@ -67,13 +74,7 @@ def test_the_localizer_keeps_an_own_capsule_reading_and_drops_a_self_hit(
 ) -> None:
     """Through the compiled cycle: a reading inside the sensor's own capsule reaches the cloud;
     a reading that ends inside another link's capsule (a self hit) is dropped as the robot."""
-    cfg = BodyConfig()
-    body = BodyModel(kin, cfg)
-    body.update(kin)
-    lay = resolve_layout(SkinConfig(), links=[f.name for f in kin.model.frames])
-    margin = cfg.self_filter_margin
-    own = own_capsules(cfg, lay.sensor_link, lay.sensor_mount[:, :3, 3], margin)
-    f = CapsuleSelfFilter(body, margin, own=own)
+    body, lay, margin, own, f = _rig(kin)
     plain = CapsuleSelfFilter(body, margin)
     loc = Localizer(lay, kin, f, floor_z=None)
     cloud = ObstacleCloud(lay.n_sensors)
