@@ -267,8 +267,8 @@ def _ring(
     )
 
 
-#: 120 sensors in 13 rings on links 1..7 (thesis §3.2.2: rings in cylindrical coordinates), plus
-#: 42 on explicit units (DEFAULT_UNITS: hand, wrist, elbow): 162 in all, as in the seed's
+#: 117 sensors in 13 rings on links 1..7 (thesis §3.2.2: rings in cylindrical coordinates), plus
+#: 45 on explicit units (DEFAULT_UNITS: hand, wrist, elbow): 162 in all, as in the seed's
 #: simulation. Each ring's centre offset (x0, y0) and radius r were fitted so that every sensor
 #: sits 4-22 mm outside its link's pybullet collision hull along its beam, and the arcs leave out
 #: the directions in which a sensor would see the arm's own body in the ready pose ``q_home``;
@@ -276,9 +276,9 @@ def _ring(
 #: coverage analysis (a 6 cm sphere 8-15 cm from each capsule, in all directions, in six poses):
 #: the base links, which move little, have fewer sensors than the elbow, wrist and hand. 26
 #: units, 60 PROX banks, 3,000 PROX frames/s. Bus ``skin0`` carries links 1-3, the wrist's top,
-#: front and side and the elbow's faces (11 units, 65 sensors, 17.0 % load), ``skin1`` links 4-7
-#: and the hand (15 units, 97 sensors, 25.4 %), both under 70 % even with every unit streaming
-#: IMU frames for calibration (46 % and 64 %).
+#: front, front edge and side and the elbow's faces (11 units, 68 sensors, 17.7 % load),
+#: ``skin1`` links 4-7 and the hand (15 units, 94 sensors, 24.7 %), both under 70 % even with
+#: every unit streaming IMU frames for calibration (46 % and 64 %).
 DEFAULT_RINGS: tuple[RingSpec, ...] = (
     _ring(1, "skin0", 6, z=-0.130, r=0.076, arc_deg=(0, 360), y0=-0.010, per_unit=6),
     _ring(
@@ -330,7 +330,7 @@ DEFAULT_RINGS: tuple[RingSpec, ...] = (
     ),
     _ring(4, "skin1", 9, z=0.030, r=0.068, arc_deg=(200, 320), y0=0.005, per_unit=9),
     _ring(5, "skin1", 7, z=-0.230, r=0.070, arc_deg=(25, 330), y0=0.010, per_unit=7),
-    _ring(5, "skin1", 10, z=-0.170, r=0.076, arc_deg=(25, 330), y0=0.025, per_unit=10),
+    _ring(5, "skin1", 7, z=-0.170, r=0.076, arc_deg=(25, 330), y0=0.025, per_unit=7),
     _ring(5, "skin1", 10, z=-0.100, r=0.076, arc_deg=(0, 360), y0=0.040, per_unit=10),
     _ring(6, "skin1", 3, z=0.000, r=0.092, arc_deg=(90, 165), x0=0.030, y0=-0.025),
     # below the hand, whose hull reaches down to z = 0.081 m in link 7's frame
@@ -424,8 +424,8 @@ DEFAULT_UNITS: tuple[UnitConfig, ...] = (
             SensorMount(xyz=(0.0, -0.0684, 0.0711), rpy=(0.0, 1.0304, -_H)),
         ),
     ),
-    # the front of the wrist (link 6's +x, above the hand), straight and tilted +-31 deg, and
-    # its side
+    # the front of the wrist (link 6's +x, above the hand), straight and tilted +-31 deg, its
+    # side and its front-top edge
     UnitConfig(
         id=106,
         bus="skin0",
@@ -441,6 +441,10 @@ DEFAULT_UNITS: tuple[UnitConfig, ...] = (
             SensorMount(xyz=(0.0, 0.0, 0.0645), rpy=(0.0, 0.0, 0.0)),
             SensorMount(xyz=(0.050, -0.041, 0.0586), rpy=(0.0, 0.6107, -_H)),
             SensorMount(xyz=(-0.0432, 0.0, 0.0464), rpy=(0.0, 0.4636, math.pi)),
+            # the wrist's front-top edge, diagonally up and forward (straight, +-35 deg)
+            SensorMount(xyz=(0.1295, 0.0695, 0.0), rpy=(0.0, _H, _H / 2)),
+            SensorMount(xyz=(0.1224, 0.0624, 0.0297), rpy=(0.0, 1.1112, _H / 2)),
+            SensorMount(xyz=(0.1227, 0.0627, -0.0299), rpy=(0.0, 2.0304, _H / 2)),
         ),
     ),
     # the elbow's faces between the rings: link 3's +y and +z, link 4's +z and -x

@@ -72,19 +72,19 @@ def test_layout_over_70_percent_is_refused_naming_bus_and_load() -> None:
         units=(),
         rates=SkinRates(imu_streaming=True),
     )
-    # 2,150 PROX (43 banks) + 17 x 10 STATUS + 17 x 200 IMU frames/s, 130 bit, at 1 Mbit/s
-    expected = (2150 + 170 + 3400) * 130 / 1e6
+    # 2,100 PROX (42 banks) + 17 x 10 STATUS + 17 x 200 IMU frames/s, 130 bit, at 1 Mbit/s
+    expected = (2100 + 170 + 3400) * 130 / 1e6
     with pytest.raises(ConfigError) as info:
         resolve_layout(one_bus, path="skin.toml")
     err = info.value
     assert err.key == "skin.buses[0]"
     assert err.path == "skin.toml"
     assert "'skin0'" in err.problem
-    assert f"{100 * expected:.1f} %" in err.problem  # 74.4 %
+    assert f"{100 * expected:.1f} %" in err.problem  # 73.7 %
     assert "70 %" in err.problem
     # the same buses without IMU streaming fit
     ok = resolve_layout(one_bus.model_copy(update={"rates": SkinConfig().rates}))
-    assert ok.buses[0].load == pytest.approx(2320 * 130 / 1e6)
+    assert ok.buses[0].load == pytest.approx(2270 * 130 / 1e6)
 
 
 def test_layout_json_shape_exactly() -> None:
