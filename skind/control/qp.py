@@ -40,11 +40,13 @@ the previous solution; a failed warm start is retried cold at once (a warm start
 different problem can stall proxsuite), and the solve after a failure starts cold.
 
 Failure handling: if the solve fails (infeasible: the box cannot provide the retreat speed, an
-obstacle faster than the arm can give way) the negative right-hand sides are scaled by
-``RELAX_SCALES`` (retreat at half, then a quarter of the demanded speed: as fast as the arm can)
-and, if that is still out of reach, raised to ``RELAX_FLOOR`` (hold the distance instead of
-retreating, so ``qdot = 0`` is strictly feasible) (:attr:`QpController.relaxations` counts the
-cycles); if that fails too, or the result is not finite or violates a
+obstacle faster than the arm can give way) a relaxed problem is solved: one slack per row,
+weighted ``RELAX_WEIGHT``, with the box narrowed to ``RELAX_SPEED`` of itself, so the retreat
+comes as close to the demand as half the arm's speed allows (giving way, not flailing). It is
+taken only if it falls short of the demand by less than holding still would; else the negative
+right-hand sides are raised to ``RELAX_FLOOR`` (hold the distance instead of retreating, so
+``qdot = 0`` is strictly feasible). :attr:`QpController.relaxations` counts these cycles; if
+the hold fails too, or the result is not finite or violates a
 row by more than ``row_tolerance``, ``out`` is zeros and :attr:`ControlStatus.FALLBACK_STOP` is
 returned (:attr:`QpController.fallbacks`).
 """
@@ -75,8 +77,10 @@ _SOLVED = proxqp.QPSolverOutput.PROXQP_SOLVED
 #: approach speed (m/s per unit row) a relaxed (holding) row still allows, so that
 #: ``qdot = 0`` is strictly feasible.
 RELAX_FLOOR = 1e-4
-#: fractions of an out-of-reach retreat demand tried before holding
-RELAX_SCALES = (0.5, 0.25)
+#: weight of the squared row slacks (per unit of task cost) in the relaxed problem
+RELAX_WEIGHT = 1e4
+#: fraction of the joint-velocity box the relaxed problem may use
+RELAX_SPEED = 0.5
 
 
 @kernel
@@ -337,6 +341,36 @@ class QpController:
             -v_max,
             v_max,
         )
+        # the relaxed problem, for when the dampers demand a retreat out of reach: one slack
+        # per row, z = [x; s], rows [C, -I] z <= u, s >= 0, cost + RELAX_WEIGHT/2 |s|^2: the
+        # retreat comes as close to the demand as the box allows (least squares over rows)
+        nz = nv + self.n_in
+        self._Hz = np.zeros((nz, nz))
+        self._Hz[nv:, nv:] = np.eye(self.n_in) * RELAX_WEIGHT
+        self._gz = np.zeros(nz)
+        self._Cz = np.zeros((self.n_in, nz))
+        self._Cz[:, nv:] = -np.eye(self.n_in)
+        self._lz = np.concatenate([-v_max, np.zeros(self.n_in)])
+        self._hz = np.concatenate([v_max, np.full(self.n_in, 1e3)])
+        self._slack = proxqp.dense.QP(nz, 0, self.n_in, True, proxqp.dense.HessianType.Dense)
+        sst = self._slack.settings
+        sst.eps_abs = cfg.eps_abs
+        sst.eps_rel = 0.0
+        sst.max_iter = 4 * cfg.max_iter
+        sst.max_iter_in = 4 * cfg.max_iter
+        sst.verbose = False
+        sst.initial_guess = self._COLD
+        self._slack.init(
+            self._Hz,
+            self._gz,
+            None,
+            None,
+            self._Cz,
+            np.full(self.n_in, -np.inf),
+            np.full(self.n_in, np.inf),
+            self._lz,
+            self._hz,
+        )
         self.solves = 0
         self.relaxations = 0
         self.fallbacks = 0
@@ -464,18 +498,10 @@ class QpController:
             return ControlStatus.OK
         if (u < 0.0).any():
             # the demanded retreat is out of reach (an obstacle faster than the arm can give
-            # way within its joint box): retreat at half, then a quarter of the demanded speed,
-            # the fastest the arm can manage, and only then hold
+            # way within its joint box): come as close to it as half the box allows, else hold
             self.relaxations += 1
-            u_full, neg = self._u_full, self._neg
-            np.copyto(u_full, u)
-            np.less(u_full, 0.0, out=neg)
-            for scale in RELAX_SCALES:
-                np.multiply(u_full, scale, out=u, where=neg)
-                solver.update(u=u)
-                if self._run(out):
-                    return ControlStatus.OK
-            np.copyto(u, u_full)
+            if self._solve_slack(out):
+                return ControlStatus.OK
             # hold instead of retreat: qdot = 0 is now strictly feasible, so the solver's
             # infeasibility test (prone to false alarms on these degenerate problems) is off
             np.maximum(u, RELAX_FLOOR, out=u)
@@ -495,6 +521,39 @@ class QpController:
                 f"{self.active_constraints} damper rows",
             ),
         )
+
+    def _solve_slack(self, out: FloatArray) -> bool:
+        """The relaxed problem (rows softened by slacks); ``out`` = its joint velocities."""
+        nv = self.body.nv
+        box = self.ik.box
+        self._Hz[:nv, :nv] = self._H
+        self._gz[:nv] = self._g
+        self._Cz[:, :nv] = self._C
+        # at most RELAX_SPEED of the box: giving way, not flailing
+        lz, hz = self._lz[:nv], self._hz[:nv]
+        np.multiply(box.lo, RELAX_SPEED, out=lz)
+        np.maximum(lz, box.lo, out=lz)  # (a positive bound, out of a position limit, stays)
+        np.multiply(box.hi, RELAX_SPEED, out=hz)
+        np.minimum(hz, box.hi, out=hz)
+        u = np.minimum(self._u, 1e3)  # inactive rows: +inf bound, far beyond any slack
+        self._slack.update(H=self._Hz, g=self._gz, C=self._Cz, u=u, l_box=self._lz, u_box=self._hz)
+        self.solves += 1
+        self._slack.solve()
+        res = self._slack.results
+        if res.info.status != _SOLVED:
+            return False
+        x = res.x[:nv]
+        if not np.isfinite(x).all():
+            return False
+        np.clip(x, self._lz[:nv], self._hz[:nv], out=out)
+        # accepted only if it falls short of the demand (m/s: the rows are unit rows here)
+        # by less than holding still would
+        short = np.maximum(self._C @ out - self._u, 0.0) * self._norm
+        hold = np.maximum(-self._u, 0.0) * self._norm
+        if not float(short @ short) < float(hold @ hold):
+            return False
+        self._warm = False  # the main problem's duals do not fit the next cycle
+        return True
 
     def _run(self, out: FloatArray) -> bool:
         """Solve, warm-started unless the previous solve failed (its duals would mislead)."""

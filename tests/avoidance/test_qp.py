@@ -150,8 +150,12 @@ def test_random_inputs_never_nan_and_respect_every_bound(
     self_filter: bool,
     min_distance: float | None,
 ) -> None:
-    """Random q, task and clouds near the arm (inside d_s, or even inside the body)."""
-    cfg = QpConfig()
+    """Random q, task and clouds near the arm (inside d_s, or even inside the body).
+
+    Each cycle is an unrelated cloud, so no approach rate is held across them (rate_hold_s 0):
+    the rows are then exactly those of :func:`damper_rows`.
+    """
+    cfg = QpConfig(rate_hold_s=0.0)
     qp = QpController(kin, limits, ik_config, PERIOD, cfg)
     rng = np.random.default_rng(21)
     cloud = ObstacleCloud(256)
@@ -176,8 +180,16 @@ def test_random_inputs_never_nan_and_respect_every_bound(
         box = qp.ik.box
         assert np.all(out >= box.lo - 1e-12) and np.all(out <= box.hi + 1e-12)
         G, h = damper_rows(qp.body, cloud, cfg)
-        if qp.relaxations > relaxed:  # held instead of retreating
-            h = np.maximum(h, RELAX_FLOOR * np.linalg.norm(G, axis=1))
+        if qp.relaxations > relaxed:
+            # the demand was out of reach: either the rows softened by slacks, falling short
+            # by less than holding still would, or held (bounds raised to the floor)
+            short = np.maximum(G @ out - h, 0.0)
+            held = np.maximum(h, RELAX_FLOOR * np.linalg.norm(G, axis=1))
+            still = np.maximum(-h, 0.0)
+            assert (G @ out - held).max(initial=0.0) <= cfg.row_tolerance or (
+                short @ short < still @ still + 1e-9
+            )
+            continue
         assert (G @ out - h).max(initial=0.0) <= cfg.row_tolerance
     assert solved > 50  # the solver path was exercised
     assert qp.fallbacks == 0
@@ -337,11 +349,11 @@ def test_the_approach_rate_is_held_over_gaps_in_the_estimate(
     assert retreat[0.0] >= -1e-4  # at once: a still point at 16 cm demands no retreat
 
 
-def test_an_out_of_reach_retreat_is_scaled_down_not_dropped(
+def test_an_out_of_reach_retreat_comes_as_close_as_the_arm_allows(
     kin: Kinematics, limits: JointLimits, ik_config: IkConfig
 ) -> None:
-    """An obstacle faster than the arm can give way: retreat as fast as a fraction of the
-    demand allows instead of holding still."""
+    """An obstacle faster than the arm can give way: the relaxed problem retreats within half
+    the box instead of holding still."""
     qp = QpController(kin, limits, ik_config, PERIOD, QpConfig(rate_hold_s=0.0, headway=0.0))
     q = np.array(kin.q)
     p, _ = kin.tool_pose()
@@ -353,5 +365,5 @@ def test_an_out_of_reach_retreat_is_scaled_down_not_dropped(
     assert qp.relaxations == 1  # the full demand was out of reach
     speed = _approach_speed(kin, qp, point, out)
     assert speed < -0.5  # retreating, not holding
-    box = qp.ik.box
-    assert np.all(out >= box.lo - 1e-12) and np.all(out <= box.hi + 1e-12)
+    box = qp.ik.box  # within half the box
+    assert np.all(out >= 0.5 * box.lo - 1e-9) and np.all(out <= 0.5 * box.hi + 1e-9)
