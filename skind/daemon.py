@@ -223,6 +223,11 @@ class Daemon:
             self.c.telemetry.open()
             self.telemetry_open = True
 
+    def _paced_cycle(self, timer: HybridTimer, host_paced: bool) -> None:
+        """One cycle, after waiting for its period when the host clock paces the loop."""
+        late = timer.wait() if (host_paced or self._mode == Mode.FAULT) else 0.0
+        self.cycle(late)
+
     def _settle(self, timer: HybridTimer, host_paced: bool) -> None:
         """Hold the arm for up to SETTLE_S (loop clock) until every skin sensor has reported."""
         perception = self.c.perception
@@ -230,8 +235,7 @@ class Daemon:
             return
         t_end = self.state.t + SETTLE_S
         while perception.n_unknown and not self._stop_event.is_set() and self.state.t < t_end:
-            late = timer.wait() if (host_paced or self._mode == Mode.FAULT) else 0.0
-            self.cycle(late)
+            self._paced_cycle(timer, host_paced)
             self._watchdog()
         if perception.n_unknown:
             log.warning(
@@ -271,8 +275,7 @@ class Daemon:
         self.open_telemetry()
         self.notifier.ready(status="control loop running")
         while not self._stop_event.is_set():
-            late = timer.wait() if (host_paced or self._mode == Mode.FAULT) else 0.0
-            self.cycle(late)
+            self._paced_cycle(timer, host_paced)
             if max_cycles is not None and self.cycles >= max_cycles:
                 break
             if t_end is not None and self.t >= t_end:

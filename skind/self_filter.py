@@ -19,10 +19,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from skind.control.params import BodyConfig
+from skind.types import FloatArray
 
 __all__ = ["own_capsules"]
 
-FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 

@@ -81,6 +81,8 @@ RELAX_FLOOR = 1e-4
 RELAX_WEIGHT = 1e4
 #: fraction of the joint-velocity box the relaxed problem may use
 RELAX_SPEED = 0.5
+#: bound (m/s) of a row slack, and of an inactive row in the relaxed problem
+_SLACK_MAX = 1e3
 
 
 @kernel
@@ -305,8 +307,7 @@ class QpController:
         # per capsule, the latched approach rate (m/s, <= 0) and this cycle's effective one
         self._held = np.zeros(self.n_in)
         self._eff = np.zeros(self.n_in)
-        self._u_full = np.zeros(self.n_in)
-        self._neg = np.zeros(self.n_in, dtype=bool)
+        self._headway_gain = self._gain * cfg.headway
         self._rate_decay = math.exp(-period / cfg.rate_hold_s) if cfg.rate_hold_s > 0 else 0.0
         self._fixed_inf = np.where(self.body.movable, 0.0, np.inf)
         self._C = np.zeros((self.n_in, nv))
@@ -351,7 +352,8 @@ class QpController:
         self._Cz = np.zeros((self.n_in, nz))
         self._Cz[:, nv:] = -np.eye(self.n_in)
         self._lz = np.concatenate([-v_max, np.zeros(self.n_in)])
-        self._hz = np.concatenate([v_max, np.full(self.n_in, 1e3)])
+        self._hz = np.concatenate([v_max, np.full(self.n_in, _SLACK_MAX)])
+        self._uz = np.zeros(self.n_in)
         self._slack = proxqp.dense.QP(nz, 0, self.n_in, True, proxqp.dense.HessianType.Dense)
         sst = self._slack.settings
         sst.eps_abs = cfg.eps_abs
@@ -429,7 +431,7 @@ class QpController:
             self._held,
             self._rate_decay,
             cfg.rate_floor,
-            self._gain * cfg.headway,
+            self._headway_gain,
             self._eff,
             self._inactive,
             self._C,
@@ -535,8 +537,9 @@ class QpController:
         np.maximum(lz, box.lo, out=lz)  # (a positive bound, out of a position limit, stays)
         np.multiply(box.hi, RELAX_SPEED, out=hz)
         np.minimum(hz, box.hi, out=hz)
-        u = np.minimum(self._u, 1e3)  # inactive rows: +inf bound, far beyond any slack
-        self._slack.update(H=self._Hz, g=self._gz, C=self._Cz, u=u, l_box=self._lz, u_box=self._hz)
+        # inactive rows: +inf bound, capped far beyond any slack
+        uz = np.minimum(self._u, _SLACK_MAX, out=self._uz)
+        self._slack.update(H=self._Hz, g=self._gz, C=self._Cz, u=uz, l_box=self._lz, u_box=self._hz)
         self.solves += 1
         self._slack.solve()
         res = self._slack.results
