@@ -48,6 +48,7 @@ class PybulletArm(ArmBackend):
         self.world: SimWorld | None = None
         self._cmd = np.zeros(self.n_dof)
         self._steps = 0
+        self._step_error: str | None = None
 
     def _on_configure(self) -> None:
         self.world = SimWorld(
@@ -73,6 +74,9 @@ class PybulletArm(ArmBackend):
         if world is None:
             self.last_error = "pybullet: read() before configure()"
             return HalStatus.ERROR
+        if self._step_error is not None:
+            self.last_error = self._step_error
+            return HalStatus.ERROR
         try:
             world.joint_states(state.q, state.dq, state.tau)
         except pb.error as exc:
@@ -83,24 +87,36 @@ class PybulletArm(ArmBackend):
         return HalStatus.OK
 
     def write(self, dq: FloatArray) -> HalStatus:
-        """Set the velocity servos' targets (rad/s); the physics steps in advance()."""
-        world = self.world
-        if world is None:
+        """Latch the velocity servos' targets (rad/s); advance() applies them and steps.
+
+        As a robot takes its command with its next control tick, the simulated arm takes it
+        with its next physics step: the servo update is part of simulating, not of the cycle.
+        """
+        if self.world is None:
             self.last_error = "pybullet: write() before configure()"
             return HalStatus.ERROR
-        self._cmd[:] = dq
-        try:
-            world.command_velocity(self._cmd, self.max_force)
-        except pb.error as exc:
-            self.last_error = f"pybullet: {exc}"
+        if self._step_error is not None:
+            self.last_error = self._step_error
             return HalStatus.ERROR
+        self._cmd[:] = dq
         return HalStatus.OK
 
     def advance(self) -> None:
-        """Step the physics by one period."""
-        if self.world is not None:
-            self.world.step()
-            self._steps += 1
+        """Apply the latched servo targets and step the physics by one period.
+
+        A simulator failure (the physics server gone) is kept and makes the next read() and
+        write() return ERROR with it, so the daemon faults instead of raising here.
+        """
+        world = self.world
+        if world is None or self._step_error is not None:
+            return
+        try:
+            world.command_velocity(self._cmd, self.max_force)
+            world.step()
+        except pb.error as exc:
+            self._step_error = f"pybullet: {exc}"
+            return
+        self._steps += 1
 
     def diagnostics(self) -> dict[str, float | int | str | None]:
         """Simulated time and step count."""

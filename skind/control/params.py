@@ -103,8 +103,14 @@ class QpConfig(Model):
     regularization: PositiveFloat = 1e-2
     #: proxsuite absolute tolerance (rad/s, m/s).
     eps_abs: PositiveFloat = 1e-5
-    #: proxsuite iteration cap (outer and inner loops); reaching it counts as a failed solve.
-    max_iter: int = Field(default=50, ge=1)
+    #: proxsuite outer-iteration cap per solve; reaching it counts as a failed solve.
+    max_iter: int = Field(default=20, ge=1)
+    #: proxsuite inner-iteration cap per outer iteration: a solve does at most
+    #: ``max_iter * max_iter_in`` Newton steps (5-10 us each).
+    max_iter_in: int = Field(default=5, ge=1)
+    #: Newton steps per cycle over all its solves (hard, relaxed, hold); when they are spent
+    #: the cycle takes what it has or stops. Bounds the solver's time per cycle.
+    iteration_budget: int = Field(default=100, ge=1)
     #: accepted damper-row violation of a returned solution (m/s) before it counts as failed.
     row_tolerance: PositiveFloat = 1e-4
 

@@ -37,15 +37,22 @@ so its size never changes (built once, warm-started).
 Numerics: the solved problem uses unit rows (each row and its bound divided by the row's norm,
 an equivalent problem); a row no joint can act on is dropped. The solver is warm-started from
 the previous solution; a failed warm start is retried cold at once (a warm start from a very
-different problem can stall proxsuite), and the solve after a failure starts cold.
+different problem can stall proxsuite) unless it found a demanded retreat infeasible, and the
+solve after a failure starts cold. Every solve is capped at ``max_iter`` outer and
+``max_iter_in`` inner iterations, so a cycle's solver work is bounded.
 
 Failure handling: if the solve fails (infeasible: the box cannot provide the retreat speed, an
-obstacle faster than the arm can give way) a relaxed problem is solved: one slack per row,
-weighted ``RELAX_WEIGHT``, with the box narrowed to ``RELAX_SPEED`` of itself, so the retreat
-comes as close to the demand as half the arm's speed allows (giving way, not flailing). It is
-taken only if it falls short of the demand by less than holding still would; else the negative
-right-hand sides are raised to ``RELAX_FLOOR`` (hold the distance instead of retreating, so
-``qdot = 0`` is strictly feasible). :attr:`QpController.relaxations` counts these cycles; if
+obstacle faster than the arm can give way) a relaxed problem of the same size is solved, in a
+box narrowed to ``RELAX_SPEED`` of itself: each retreating row (``u < 0``) out of reach becomes
+a least-squares cost ``RELAX_WEIGHT/2 (n^T J_c x - u)^2`` instead of a constraint; retreating
+rows the answer over-fulfils are in reach and stay hard constraints (found by one more solve,
+then carried to the next cycle). So the retreat comes as close to the demand as half the arm's
+speed allows (giving way, not flailing). It is taken only if it falls short of
+the demand by less than holding still would. While the demand stays out of reach the next
+cycle starts with the relaxed problem, warm-started from this one (a failing hard solve costs
+as much as a solved one, or more). Else the negative right-hand sides are raised to
+``RELAX_FLOOR`` (hold the distance instead of retreating, so ``qdot = 0`` is strictly
+feasible). :attr:`QpController.relaxations` counts these cycles; if
 the hold fails too, or the result is not finite or violates a
 row by more than ``row_tolerance``, ``out`` is zeros and :attr:`ControlStatus.FALLBACK_STOP` is
 returned (:attr:`QpController.fallbacks`).
@@ -73,16 +80,20 @@ from skind.types import FloatArray, ObstacleCloud
 BoolArray = NDArray[np.bool_]
 
 _SOLVED = proxqp.QPSolverOutput.PROXQP_SOLVED
+_INFEASIBLE = proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE
 
 #: approach speed (m/s per unit row) a relaxed (holding) row still allows, so that
 #: ``qdot = 0`` is strictly feasible.
 RELAX_FLOOR = 1e-4
-#: weight of the squared row slacks (per unit of task cost) in the relaxed problem
+#: weight of the squared shortfall of a retreating row (per unit of task cost) in the relaxed
+#: problem
 RELAX_WEIGHT = 1e4
 #: fraction of the joint-velocity box the relaxed problem may use
 RELAX_SPEED = 0.5
-#: bound (m/s) of a row slack, and of an inactive row in the relaxed problem
-_SLACK_MAX = 1e3
+#: shortfall (m/s) of the relaxed answer beyond which the demand counts as still out of reach,
+#: so the next cycle starts with the relaxed problem (the least-squares pull leaves a residual
+#: shortfall of about multiplier / RELAX_WEIGHT even where the hard problem is feasible)
+RELAX_STICKY = 0.01
 
 
 @kernel
@@ -180,9 +191,13 @@ def _unit_rows(
     nominal: FloatArray,
     H: FloatArray,
     g: FloatArray,
-) -> None:
-    """Unit damper rows (inactive rows zeroed, dead ones dropped) and the cost ``H``, ``g``."""
+) -> bool:
+    """Unit damper rows (inactive rows zeroed, dead ones dropped) and the cost ``H``, ``g``.
+
+    Returns whether a row demands a retreat (a bound below zero).
+    """
     nv = C.shape[1]
+    retreat = False
     for i in range(C.shape[0]):
         s = 0.0
         for c in range(nv):
@@ -199,6 +214,8 @@ def _unit_rows(
         for c in range(nv):
             C[i, c] /= nrm
         u[i] /= nrm
+        if u[i] < 0.0:
+            retreat = True
     for a in range(nv):
         for b in range(nv):
             acc = 0.0
@@ -211,6 +228,96 @@ def _unit_rows(
         for b in range(nv):
             acc += H[a, b] * nominal[b]
         g[a] = -acc
+    return retreat
+
+
+@kernel
+def _relaxed(
+    H: FloatArray,
+    g: FloatArray,
+    C: FloatArray,
+    u: FloatArray,
+    soft: BoolArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    weight: float,
+    speed: float,
+    Hr: FloatArray,
+    gr: FloatArray,
+    ur: FloatArray,
+    lr: FloatArray,
+    hr: FloatArray,
+) -> None:
+    """The relaxed problem of unit rows ``C``, ``u``: ``Hr``, ``gr``, ``ur`` and its box.
+
+    Each ``soft`` row becomes the cost ``weight/2 (C_i x - u_i)^2`` instead of a constraint
+    (bound ``+inf``); other rows stay as they are, and the box is ``speed`` of ``lo``, ``hi``
+    (a bound of the wrong sign, out of a position limit, stays).
+    """
+    nv = H.shape[0]
+    for a in range(nv):
+        gr[a] = g[a]
+        for b in range(nv):
+            Hr[a, b] = H[a, b]
+    for i in range(C.shape[0]):
+        ui = u[i]
+        if soft[i]:
+            ur[i] = math.inf
+            for a in range(nv):
+                w = weight * C[i, a]
+                gr[a] -= w * ui
+                for b in range(nv):
+                    Hr[a, b] += w * C[i, b]
+        else:
+            ur[i] = ui
+    for c in range(nv):
+        lr[c] = min(lo[c] * speed, hi[c])
+        hr[c] = max(hi[c] * speed, lo[c])
+
+
+@kernel
+def _release(C: FloatArray, u: FloatArray, x: FloatArray, tol: float, soft: BoolArray) -> int:
+    """Harden the ``soft`` rows that ``x`` over-fulfils (``C_i x < u_i - tol``); return how many.
+
+    A retreat beyond the demand is not a shortfall: such a row is in reach, so it becomes a
+    hard row and no longer pulls toward its demand.
+    """
+    n = 0
+    for i in range(C.shape[0]):
+        if soft[i]:
+            acc = 0.0
+            for c in range(C.shape[1]):
+                acc += C[i, c] * x[c]
+            if acc < u[i] - tol:
+                soft[i] = False
+                n += 1
+    return n
+
+
+@kernel
+def _shortfall(
+    C: FloatArray, u: FloatArray, norm: FloatArray, x: FloatArray
+) -> tuple[float, float, float]:
+    """How ``x`` falls short of the unit rows' demand ``C x <= u``, in m/s.
+
+    Returns (sum of squared shortfalls, the same for ``x = 0``, largest shortfall).
+    """
+    short2 = 0.0
+    hold2 = 0.0
+    worst = 0.0
+    for i in range(C.shape[0]):
+        acc = 0.0
+        for c in range(C.shape[1]):
+            acc += C[i, c] * x[c]
+        s = (acc - u[i]) * norm[i]
+        if s > 0.0:
+            short2 += s * s
+            if s > worst:
+                worst = s
+        h = -u[i] * norm[i]
+        if h > 0.0:
+            hold2 += h * h
+    return short2, hold2, worst
 
 
 @kernel
@@ -324,11 +431,12 @@ class QpController:
         st.eps_abs = cfg.eps_abs
         st.eps_rel = 0.0
         st.max_iter = cfg.max_iter
-        st.max_iter_in = cfg.max_iter
+        st.max_iter_in = cfg.max_iter_in
         st.verbose = False
         st.initial_guess = self._WARM
         self._warm = True
         self._cold_retry = False
+        self._budget = cfg.iteration_budget  # Newton steps left in this cycle
         self._eps_primal_inf = float(st.eps_primal_inf)
         v_max = self.ik.box.v_max
         self._solver.init(
@@ -342,36 +450,45 @@ class QpController:
             -v_max,
             v_max,
         )
-        # the relaxed problem, for when the dampers demand a retreat out of reach: one slack
-        # per row, z = [x; s], rows [C, -I] z <= u, s >= 0, cost + RELAX_WEIGHT/2 |s|^2: the
-        # retreat comes as close to the demand as the box allows (least squares over rows)
-        nz = nv + self.n_in
-        self._Hz = np.zeros((nz, nz))
-        self._Hz[nv:, nv:] = np.eye(self.n_in) * RELAX_WEIGHT
-        self._gz = np.zeros(nz)
-        self._Cz = np.zeros((self.n_in, nz))
-        self._Cz[:, nv:] = -np.eye(self.n_in)
-        self._lz = np.concatenate([-v_max, np.zeros(self.n_in)])
-        self._hz = np.concatenate([v_max, np.full(self.n_in, _SLACK_MAX)])
-        self._uz = np.zeros(self.n_in)
-        self._slack = proxqp.dense.QP(nz, 0, self.n_in, True, proxqp.dense.HessianType.Dense)
-        sst = self._slack.settings
-        sst.eps_abs = cfg.eps_abs
-        sst.eps_rel = 0.0
-        sst.max_iter = 4 * cfg.max_iter
-        sst.max_iter_in = 4 * cfg.max_iter
-        sst.verbose = False
-        sst.initial_guess = self._COLD
-        self._slack.init(
-            self._Hz,
-            self._gz,
+        # the relaxed problem, for when the dampers demand a retreat out of reach: each
+        # retreating row becomes a least-squares cost (RELAX_WEIGHT) and a hold bound, in a
+        # box of RELAX_SPEED: the retreat comes as close to the demand as that box allows
+        self._Hr = np.zeros((nv, nv))
+        self._gr = np.zeros(nv)
+        self._ur = np.zeros(self.n_in)
+        self._lr = np.zeros(nv)
+        self._hr = np.zeros(nv)
+        # retreating rows relaxed (soft) / found in reach (hard) by the last relaxed solve
+        self._soft = np.zeros(self.n_in, dtype=bool)
+        self._in_reach = np.zeros(self.n_in, dtype=bool)
+        self._relax = proxqp.dense.QP(nv, 0, self.n_in, True, proxqp.dense.HessianType.Dense)
+        rst = self._relax.settings
+        rst.eps_abs = cfg.eps_abs
+        rst.eps_rel = 0.0
+        rst.verbose = False
+        rst.initial_guess = self._COLD
+        rst.max_iter_in = cfg.max_iter_in
+        # warm from the last cycle's relaxed solution (a few iterations when it fits), capped
+        # so that a misleading one costs little, then cold: the cycle's solver work is bounded
+        self._relax_attempts = (
+            (self._WARM, max(1, cfg.max_iter // 2)),
+            (self._COLD, cfg.max_iter),
+        )
+        # the relaxed problem was solved last cycle (warm start) / this cycle; its demand is
+        # still out of reach (the next cycle starts with the relaxed problem)
+        self._relax_last = False
+        self._relax_now = False
+        self._sticky = False
+        self._relax.init(
+            np.eye(nv),
+            np.zeros(nv),
             None,
             None,
-            self._Cz,
+            self._C,
             np.full(self.n_in, -np.inf),
             np.full(self.n_in, np.inf),
-            self._lz,
-            self._hz,
+            -v_max,
+            v_max,
         )
         self.solves = 0
         self.relaxations = 0
@@ -402,6 +519,24 @@ class QpController:
                 self._g,
             )
         _check(x, x, x, self._C, self._u, self._norm, self._viol, x)
+        _shortfall(self._C, self._u, self._norm, x)
+        _release(self._C, self._u, x, 1.0, self._soft)
+        _relaxed(
+            self._H,
+            self._g,
+            self._C,
+            self._u,
+            self._soft,
+            x,
+            x,
+            1.0,
+            1.0,
+            self._Hr,
+            self._gr,
+            self._ur,
+            self._lr,
+            self._hr,
+        )
         self._C[:] = 0.0
         self._u[:] = 0.0
         self._viol[:] = 0.0
@@ -450,6 +585,7 @@ class QpController:
     ) -> ControlStatus:
         """Write the avoiding joint velocity (rad/s) into ``out``; see :class:`Controller`."""
         nominal = self.nominal
+        self._relax_last, self._relax_now = self._relax_now, False
         if self.ik.compute(kin, q, dq, task, cloud, nominal) is not ControlStatus.OK:
             return self._stop(out, SolverError("nominal IK failed", "non-finite task twist"))
         self.active_constraints = 0
@@ -476,9 +612,10 @@ class QpController:
     def _solve(self, out: FloatArray) -> ControlStatus:
         """Solve the QP (rows and bounds already in ``_C``, ``_u``); write ``out``."""
         cfg, C, u, H = self.config, self._C, self._u, self._H
+        self._budget = cfg.iteration_budget
         # unit rows (an equivalent problem, better conditioned); a row no joint can act on
         # (n^T J_c = 0) can demand nothing and is dropped
-        _unit_rows(
+        retreat = _unit_rows(
             C,
             u,
             self._inactive,
@@ -491,19 +628,32 @@ class QpController:
             H,
             self._g,
         )
+        relaxed_tried = False
+        if self._sticky and self._relax_last and retreat:
+            # the last cycle's demand was out of reach: it rarely is back in reach one period
+            # later, so the relaxed problem comes first (a failing hard solve costs ~100 us)
+            self.relaxations += 1
+            relaxed_tried = True
+            if self._solve_relaxed(out):
+                return ControlStatus.OK
+        self._sticky = False
         box = self.ik.box
         solver = self._solver
         solver.update(H=H, g=self._g, C=C, u=u, l_box=box.lo, u_box=box.hi)
         if self._run(out):
             return ControlStatus.OK
-        if self._cold_retry and self._run(out):
+        infeasible = solver.results.info.status == _INFEASIBLE
+        # a failed warm start is retried cold, unless it found the retreat out of reach: then
+        # the relaxed problem answers either way (and a cold retry can take 50 iterations)
+        if self._cold_retry and not (retreat and infeasible) and self._run(out):
             return ControlStatus.OK
-        if (u < 0.0).any():
+        if retreat:
             # the demanded retreat is out of reach (an obstacle faster than the arm can give
             # way within its joint box): come as close to it as half the box allows, else hold
-            self.relaxations += 1
-            if self._solve_slack(out):
-                return ControlStatus.OK
+            if not relaxed_tried:
+                self.relaxations += 1
+                if self._solve_relaxed(out):
+                    return ControlStatus.OK
             # hold instead of retreat: qdot = 0 is now strictly feasible, so the solver's
             # infeasibility test (prone to false alarms on these degenerate problems) is off
             np.maximum(u, RELAX_FLOOR, out=u)
@@ -514,6 +664,15 @@ class QpController:
             st.eps_primal_inf = self._eps_primal_inf
             if ok:
                 return ControlStatus.OK
+        if self._budget < cfg.max_iter_in:
+            return self._stop(
+                out,
+                SolverError(
+                    "ITERATION_BUDGET_SPENT",
+                    f"{cfg.iteration_budget - self._budget} Newton steps this cycle "
+                    f"(budget {cfg.iteration_budget}), {self.active_constraints} damper rows",
+                ),
+            )
         info = solver.results.info
         return self._stop(
             out,
@@ -524,55 +683,112 @@ class QpController:
             ),
         )
 
-    def _solve_slack(self, out: FloatArray) -> bool:
-        """The relaxed problem (rows softened by slacks); ``out`` = its joint velocities."""
-        nv = self.body.nv
-        box = self.ik.box
-        self._Hz[:nv, :nv] = self._H
-        self._gz[:nv] = self._g
-        self._Cz[:, :nv] = self._C
-        # at most RELAX_SPEED of the box: giving way, not flailing
-        lz, hz = self._lz[:nv], self._hz[:nv]
-        np.multiply(box.lo, RELAX_SPEED, out=lz)
-        np.maximum(lz, box.lo, out=lz)  # (a positive bound, out of a position limit, stays)
-        np.multiply(box.hi, RELAX_SPEED, out=hz)
-        np.minimum(hz, box.hi, out=hz)
-        # inactive rows: +inf bound, capped far beyond any slack
-        uz = np.minimum(self._u, _SLACK_MAX, out=self._uz)
-        self._slack.update(H=self._Hz, g=self._gz, C=self._Cz, u=uz, l_box=self._lz, u_box=self._hz)
-        self.solves += 1
-        self._slack.solve()
-        res = self._slack.results
-        if res.info.status != _SOLVED:
+    def _solve_relaxed(self, out: FloatArray) -> bool:
+        """The relaxed problem (:func:`_relaxed`); ``out`` = its joint velocities.
+
+        Every retreating row starts soft, except those found in reach by the last cycle's
+        relaxed solve (if that fails, all start soft); rows the answer retreats beyond their
+        demand are in reach and are hardened for one more solve (:func:`_release`), so that
+        only the rows out of reach pull toward their demand. Warm-started from the last
+        cycle's relaxed solution when there was one. On success :attr:`_sticky` says whether the
+        demand is still out of reach (a row short by more than ``RELAX_STICKY``), so that the
+        next cycle starts with this problem.
+        """
+        self._sticky = False
+        C, u, norm, soft, hard = self._C, self._u, self._norm, self._soft, self._in_reach
+        np.less(u, 0.0, out=soft)
+        carried = self._relax_last and bool(hard.any())
+        if carried:  # the rows in reach last cycle start hard: usually one solve, not two
+            np.greater(soft, hard, out=soft)  # soft and not hard
+        x = self._solve_relaxed_once()
+        if x is None and carried:  # one of them is out of reach now
+            np.less(u, 0.0, out=soft)
+            x = self._solve_relaxed_once(again=True)
+        if x is None:
             return False
-        x = res.x[:nv]
-        if not np.isfinite(x).all():
+        if _release(C, u, x, self.config.row_tolerance, soft):
+            x = self._solve_relaxed_once(again=True)
+            if x is None:
+                return False
+        np.less(u, 0.0, out=hard)
+        np.logical_and(hard, np.logical_not(soft), out=hard)
+        lr, hr = self._lr, self._hr
+        finite, _ = _check(x, lr, hr, C, self._ur, norm, self._viol, out)
+        if not finite:
+            self._relax_now = False
             return False
-        np.clip(x, self._lz[:nv], self._hz[:nv], out=out)
-        # accepted only if it falls short of the demand (m/s: the rows are unit rows here)
-        # by less than holding still would
-        short = np.maximum(self._C @ out - self._u, 0.0) * self._norm
-        hold = np.maximum(-self._u, 0.0) * self._norm
-        if not float(short @ short) < float(hold @ hold):
+        # accepted only if it falls short of the demand by less than holding still would
+        short2, hold2, worst = _shortfall(C, u, norm, out)
+        if not short2 < hold2:
             return False
         self._warm = False  # the main problem's duals do not fit the next cycle
+        self._sticky = worst > RELAX_STICKY
         return True
+
+    def _solve_relaxed_once(self, again: bool = False) -> FloatArray | None:
+        """Build (:func:`_relaxed`) and solve the relaxed problem; its solution, or None."""
+        box = self.ik.box
+        lr, hr = self._lr, self._hr
+        _relaxed(
+            self._H,
+            self._g,
+            self._C,
+            self._u,
+            self._soft,
+            box.lo,
+            box.hi,
+            RELAX_WEIGHT,
+            RELAX_SPEED,
+            self._Hr,
+            self._gr,
+            self._ur,
+            lr,
+            hr,
+        )
+        relax = self._relax
+        relax.update(H=self._Hr, g=self._gr, C=self._C, u=self._ur, l_box=lr, u_box=hr)
+        st = relax.settings
+        warm = again or self._relax_last
+        attempts = self._relax_attempts if warm else self._relax_attempts[1:]
+        self._relax_now = True
+        for initial, cap in attempts:
+            st.initial_guess = initial
+            if self._budgeted_solve(relax, st, cap):
+                x: FloatArray = relax.results.x
+                return x
+        self._relax_now = False
+        return None
+
+    def _budgeted_solve(self, solver: proxqp.dense.QP, st: proxqp.Settings, cap: int) -> bool:
+        """Solve with at most ``cap`` outer iterations and what is left of the cycle's budget.
+
+        Returns whether it solved; a spent budget returns False without solving.
+        """
+        inner = self.config.max_iter_in
+        outer = min(cap, self._budget // inner)
+        if outer < 1:
+            return False
+        st.max_iter = outer
+        self.solves += 1
+        solver.solve()
+        info = solver.results.info
+        self._budget -= int(info.iter)
+        return bool(info.status == _SOLVED)
 
     def _run(self, out: FloatArray) -> bool:
         """Solve, warm-started unless the previous solve failed (its duals would mislead)."""
+        warm = self._warm
+        self._cold_retry = warm  # a failed warm start is retried cold
         st = self._solver.settings
-        self._cold_retry = self._warm  # a failed warm start is retried cold
-        st.initial_guess = self._WARM if self._warm else self._COLD
-        self.solves += 1
-        self._solver.solve()
-        self._warm = self._accept(out)
+        st.initial_guess = self._WARM if warm else self._COLD
+        self._warm = self._budgeted_solve(self._solver, st, self.config.max_iter) and (
+            self._accept(out)
+        )
         return self._warm
 
     def _accept(self, out: FloatArray) -> bool:
-        """Copy a usable solution into ``out``: solved, finite and within the rows."""
+        """Copy a usable solution into ``out`` (solved already): finite and within the rows."""
         res = self._solver.results
-        if res.info.status != _SOLVED:
-            return False
         box = self.ik.box
         finite, worst = _check(res.x, box.lo, box.hi, self._C, self._u, self._norm, self._viol, out)
         return finite and not worst > self.config.row_tolerance

@@ -153,9 +153,11 @@ def test_random_inputs_never_nan_and_respect_every_bound(
     """Random q, task and clouds near the arm (inside d_s, or even inside the body).
 
     Each cycle is an unrelated cloud, so no approach rate is held across them (rate_hold_s 0):
-    the rows are then exactly those of :func:`damper_rows`.
+    the rows are then exactly those of :func:`damper_rows`. Every solve starts cold on these
+    degenerate clouds and may take hundreds of Newton steps: the per-cycle budget is lifted
+    here so that the math, not the budget, is tested (the budget has its own test).
     """
-    cfg = QpConfig(rate_hold_s=0.0)
+    cfg = QpConfig(rate_hold_s=0.0, iteration_budget=100_000)
     qp = QpController(kin, limits, ik_config, PERIOD, cfg)
     rng = np.random.default_rng(21)
     cloud = ObstacleCloud(256)
@@ -367,3 +369,85 @@ def test_an_out_of_reach_retreat_comes_as_close_as_the_arm_allows(
     assert speed < -0.5  # retreating, not holding
     box = qp.ik.box  # within half the box
     assert np.all(out >= 0.5 * box.lo - 1e-9) and np.all(out <= 0.5 * box.hi + 1e-9)
+
+
+def _link_speed(
+    kin: Kinematics, qp: QpController, link: str, point: FloatArray, out: FloatArray
+) -> float:
+    """Speed (m/s) of ``link``'s capsule's closest point towards ``point`` under ``out``."""
+    i = qp.body.links.index(link)
+    prox = qp.body.closest(point[None], 1)
+    J = kin.point_jacobian(kin.frame_id(link), prox.point[i, 0])
+    return float(prox.normal[i, 0] @ J @ out)
+
+
+def test_an_out_of_reach_retreat_stays_relaxed_without_a_failing_hard_solve(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
+    """While the demand stays out of reach, the next cycle starts with the relaxed problem
+    (warm): fewer solves than the first cycle, which tried the hard problem first."""
+    qp = QpController(kin, limits, ik_config, PERIOD, QpConfig(rate_hold_s=0.0, headway=0.0))
+    q = np.array(kin.q)
+    p, _ = kin.tool_pose()
+    point = p + np.array([0.0, 0.0, -0.12])
+    cloud = ObstacleCloud(4)
+    cloud.set_points(point[None], np.array([[0.0, 0.0, 5.0]]))
+    out = np.zeros(7)
+    solves = []
+    answers = []
+    for _ in range(3):
+        before = qp.solves
+        assert qp.compute(kin, q, np.zeros(7), TaskRef(), cloud, out) is ControlStatus.OK
+        solves.append(qp.solves - before)
+        answers.append(out.copy())
+    assert qp.relaxations == 3 and qp.fallbacks == 0
+    assert solves[0] >= 2  # the hard problem, found infeasible, then the relaxed one
+    assert solves[1] == solves[2] == 1  # the relaxed one only, warm-started
+    np.testing.assert_allclose(answers[1], answers[0], atol=1e-4)
+    assert _approach_speed(kin, qp, point, out) < -0.5
+
+
+def test_a_retreat_in_reach_stays_a_hard_row_in_the_relaxed_problem(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
+    """One obstacle out of reach (5 m/s at the hand), one in reach (2 cm beside the elbow,
+    still): the relaxed answer meets the elbow's demand in full, it does not trade it away."""
+    cfg = QpConfig(rate_hold_s=0.0, headway=0.0)
+    qp = QpController(kin, limits, ik_config, PERIOD, cfg)
+    q = np.array(kin.q)
+    qp.body.update(kin)
+    p, _ = kin.tool_pose()
+    fast = p + np.array([0.0, 0.0, -0.12])
+    i = qp.body.links.index("panda_link4")
+    side = np.cross(qp.body.axis[i], [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    still = qp.body.center[i] + side * (qp.body.radius[i] + 0.02)  # d = 2 cm < d_s
+    cloud = ObstacleCloud(4)
+    cloud.set_points(np.array([fast, still]), np.array([[0.0, 0.0, 5.0], [0.0, 0.0, 0.0]]))
+    out = np.zeros(7)
+    assert qp.compute(kin, q, np.zeros(7), TaskRef(), cloud, out) is ControlStatus.OK
+    assert qp.relaxations == 1
+    gain = cfg.xi / (cfg.d_influence - cfg.d_safe)
+    demand = gain * (0.02 - cfg.d_safe)  # m/s, < 0: move away at least this fast
+    assert _link_speed(kin, qp, "panda_link4", still, out) <= demand + 2e-3
+    assert _approach_speed(kin, qp, fast, out) < -0.3  # and the hand still gives way
+
+
+def test_a_spent_iteration_budget_stops_and_names_the_cause(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
+    """The cycle's Newton steps are bounded: with no room for one inner loop, no solve runs,
+    the command is zero (a controlled stop) and the error says why."""
+    p, _ = kin.tool_pose()
+    cloud = ObstacleCloud(200)
+    cloud.set_points(sphere_points(p + np.array([0.0, 0.0, -0.08]), 0.04))  # d < d_s: retreat
+    task = TaskRef(np.array([0.0, 0.0, -0.25, 0.0, 0.0, 0.0]), False)  # toward it
+    out = np.full(7, 1.0)
+    tight = QpController(kin, limits, ik_config, PERIOD, QpConfig(iteration_budget=4))
+    status = tight.compute(kin, np.array(kin.q), np.zeros(7), task, cloud, out)
+    assert status is ControlStatus.FALLBACK_STOP and np.all(out == 0.0)
+    assert tight.solves == 0 and tight.fallbacks == 1
+    assert tight.last_error is not None and tight.last_error.status == "ITERATION_BUDGET_SPENT"
+    default = QpController(kin, limits, ik_config, PERIOD, QpConfig())
+    assert default.compute(kin, np.array(kin.q), np.zeros(7), task, cloud, out) is ControlStatus.OK
+    assert default.solves >= 1 and default.fallbacks == 0
