@@ -356,6 +356,32 @@ def _check(
     return True, worst
 
 
+def _make_solver(
+    nv: int, n_in: int, cfg: QpConfig, v_max: FloatArray, initial: proxqp.InitialGuess
+) -> proxqp.dense.QP:
+    """A dense proxsuite QP of ``nv`` variables, ``n_in`` rows and a box, built once."""
+    solver = proxqp.dense.QP(nv, 0, n_in, True, proxqp.dense.HessianType.Dense)
+    st = solver.settings
+    st.eps_abs = cfg.eps_abs
+    st.eps_rel = 0.0
+    st.max_iter = cfg.max_iter
+    st.max_iter_in = cfg.max_iter_in
+    st.verbose = False
+    st.initial_guess = initial
+    solver.init(
+        np.eye(nv),
+        np.zeros(nv),
+        None,
+        None,
+        np.zeros((n_in, nv)),
+        np.full(n_in, -np.inf),
+        np.full(n_in, np.inf),
+        -v_max,
+        v_max,
+    )
+    return solver
+
+
 class QpController:
     """Velocity-damper QP around the damped-IK command.
 
@@ -426,33 +452,15 @@ class QpController:
         self._H = np.zeros((nv, nv))
         self._g = np.zeros(nv)
         self.nominal = np.zeros(nv)
-        self._solver = proxqp.dense.QP(nv, 0, self.n_in, True, proxqp.dense.HessianType.Dense)
-        st = self._solver.settings
-        st.eps_abs = cfg.eps_abs
-        st.eps_rel = 0.0
-        st.max_iter = cfg.max_iter
-        st.max_iter_in = cfg.max_iter_in
-        st.verbose = False
-        st.initial_guess = self._WARM
+        v_max = self.ik.box.v_max
+        self._solver = _make_solver(nv, self.n_in, cfg, v_max, self._WARM)
         self._warm = True
         self._cold_retry = False
         self._budget = cfg.iteration_budget  # Newton steps left in this cycle
-        self._eps_primal_inf = float(st.eps_primal_inf)
-        v_max = self.ik.box.v_max
-        self._solver.init(
-            np.eye(nv),
-            np.zeros(nv),
-            None,
-            None,
-            self._C,
-            np.full(self.n_in, -np.inf),
-            np.full(self.n_in, np.inf),
-            -v_max,
-            v_max,
-        )
+        self._eps_primal_inf = float(self._solver.settings.eps_primal_inf)
         # the relaxed problem, for when the dampers demand a retreat out of reach: each
-        # retreating row becomes a least-squares cost (RELAX_WEIGHT) and a hold bound, in a
-        # box of RELAX_SPEED: the retreat comes as close to the demand as that box allows
+        # retreating row out of reach becomes a least-squares cost (RELAX_WEIGHT), in a box of
+        # RELAX_SPEED: the retreat comes as close to the demand as that box allows
         self._Hr = np.zeros((nv, nv))
         self._gr = np.zeros(nv)
         self._ur = np.zeros(self.n_in)
@@ -461,13 +469,7 @@ class QpController:
         # retreating rows relaxed (soft) / found in reach (hard) by the last relaxed solve
         self._soft = np.zeros(self.n_in, dtype=bool)
         self._in_reach = np.zeros(self.n_in, dtype=bool)
-        self._relax = proxqp.dense.QP(nv, 0, self.n_in, True, proxqp.dense.HessianType.Dense)
-        rst = self._relax.settings
-        rst.eps_abs = cfg.eps_abs
-        rst.eps_rel = 0.0
-        rst.verbose = False
-        rst.initial_guess = self._COLD
-        rst.max_iter_in = cfg.max_iter_in
+        self._relax = _make_solver(nv, self.n_in, cfg, v_max, self._COLD)
         # warm from the last cycle's relaxed solution (a few iterations when it fits), capped
         # so that a misleading one costs little, then cold: the cycle's solver work is bounded
         self._relax_attempts = (
@@ -479,17 +481,6 @@ class QpController:
         self._relax_last = False
         self._relax_now = False
         self._sticky = False
-        self._relax.init(
-            np.eye(nv),
-            np.zeros(nv),
-            None,
-            None,
-            self._C,
-            np.full(self.n_in, -np.inf),
-            np.full(self.n_in, np.inf),
-            -v_max,
-            v_max,
-        )
         self.solves = 0
         self.relaxations = 0
         self.fallbacks = 0
