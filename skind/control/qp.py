@@ -39,23 +39,20 @@ an equivalent problem); a row no joint can act on is dropped. The solver is warm
 the previous solution; a failed warm start is retried cold at once (a warm start from a very
 different problem can stall proxsuite) unless it found a demanded retreat infeasible, and the
 solve after a failure starts cold. Every solve is capped at ``max_iter`` outer and
-``max_iter_in`` inner iterations, so a cycle's solver work is bounded.
+``max_iter_in`` inner iterations, and a cycle at ``iteration_budget`` Newton steps.
 
 Failure handling: if the solve fails (infeasible: the box cannot provide the retreat speed, an
-obstacle faster than the arm can give way) a relaxed problem of the same size is solved, in a
-box narrowed to ``RELAX_SPEED`` of itself: each retreating row (``u < 0``) out of reach becomes
-a least-squares cost ``RELAX_WEIGHT/2 (n^T J_c x - u)^2`` instead of a constraint; retreating
-rows the answer over-fulfils are in reach and stay hard constraints (found by one more solve,
-then carried to the next cycle). So the retreat comes as close to the demand as half the arm's
-speed allows (giving way, not flailing). It is taken only if it falls short of
-the demand by less than holding still would. While the demand stays out of reach the next
-cycle starts with the relaxed problem, warm-started from this one (a failing hard solve costs
-as much as a solved one, or more). Else the negative right-hand sides are raised to
-``RELAX_FLOOR`` (hold the distance instead of retreating, so ``qdot = 0`` is strictly
-feasible). :attr:`QpController.relaxations` counts these cycles; if
-the hold fails too, or the result is not finite or violates a
-row by more than ``row_tolerance``, ``out`` is zeros and :attr:`ControlStatus.FALLBACK_STOP` is
-returned (:attr:`QpController.fallbacks`).
+obstacle faster than the arm can give way) a relaxed problem is solved: one slack per row,
+weighted ``RELAX_WEIGHT``, with the box narrowed to ``RELAX_SPEED`` of itself, so the retreat
+comes as close to the demand as half the arm's speed allows (giving way, not flailing). It is
+taken only if it falls short of the demand by less than holding still would; it is
+warm-started from the last cycle's relaxed solution when there was one. (It is never taken
+without trying the hard problem first: its half box can fall short where the full box would
+not.) Else the negative right-hand sides are raised to ``RELAX_FLOOR`` (hold the distance
+instead of retreating, so ``qdot = 0`` is strictly feasible).
+:attr:`QpController.relaxations` counts these cycles; if the hold fails too (or the budget is
+spent), or the result is not finite or violates a row by more than ``row_tolerance``, ``out``
+is zeros and :attr:`ControlStatus.FALLBACK_STOP` is returned (:attr:`QpController.fallbacks`).
 """
 
 from __future__ import annotations
@@ -85,15 +82,12 @@ _INFEASIBLE = proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE
 #: approach speed (m/s per unit row) a relaxed (holding) row still allows, so that
 #: ``qdot = 0`` is strictly feasible.
 RELAX_FLOOR = 1e-4
-#: weight of the squared shortfall of a retreating row (per unit of task cost) in the relaxed
-#: problem
+#: weight of the squared row slacks (per unit of task cost) in the relaxed problem
 RELAX_WEIGHT = 1e4
 #: fraction of the joint-velocity box the relaxed problem may use
 RELAX_SPEED = 0.5
-#: shortfall (m/s) of the relaxed answer beyond which the demand counts as still out of reach,
-#: so the next cycle starts with the relaxed problem (the least-squares pull leaves a residual
-#: shortfall of about multiplier / RELAX_WEIGHT even where the hard problem is feasible)
-RELAX_STICKY = 0.01
+#: bound (m/s) of a row slack, and of an inactive row in the relaxed problem
+_SLACK_MAX = 1e3
 
 
 @kernel
@@ -232,79 +226,50 @@ def _unit_rows(
 
 
 @kernel
-def _relaxed(
+def _slack_problem(
     H: FloatArray,
     g: FloatArray,
     C: FloatArray,
     u: FloatArray,
-    soft: BoolArray,
     lo: FloatArray,
     hi: FloatArray,
-    weight: float,
     speed: float,
-    Hr: FloatArray,
-    gr: FloatArray,
-    ur: FloatArray,
-    lr: FloatArray,
-    hr: FloatArray,
+    Hz: FloatArray,
+    gz: FloatArray,
+    Cz: FloatArray,
+    uz: FloatArray,
+    lz: FloatArray,
+    hz: FloatArray,
 ) -> None:
-    """The relaxed problem of unit rows ``C``, ``u``: ``Hr``, ``gr``, ``ur`` and its box.
+    """The relaxed problem in ``z = [x; s]``: cost, rows ``[C, -I] z <= u`` and box.
 
-    Each ``soft`` row becomes the cost ``weight/2 (C_i x - u_i)^2`` instead of a constraint
-    (bound ``+inf``); other rows stay as they are, and the box is ``speed`` of ``lo``, ``hi``
-    (a bound of the wrong sign, out of a position limit, stays).
+    Writes the ``x`` blocks of ``Hz``, ``gz``, ``Cz`` (the slack blocks are set once), the
+    bounds ``uz = min(u, _SLACK_MAX)`` and the ``x`` box, ``speed`` of ``lo``, ``hi`` (a bound of
+    the wrong sign, out of a position limit, stays).
     """
     nv = H.shape[0]
     for a in range(nv):
-        gr[a] = g[a]
+        gz[a] = g[a]
         for b in range(nv):
-            Hr[a, b] = H[a, b]
+            Hz[a, b] = H[a, b]
+        lz[a] = min(lo[a] * speed, hi[a])
+        hz[a] = max(hi[a] * speed, lo[a])
     for i in range(C.shape[0]):
-        ui = u[i]
-        if soft[i]:
-            ur[i] = math.inf
-            for a in range(nv):
-                w = weight * C[i, a]
-                gr[a] -= w * ui
-                for b in range(nv):
-                    Hr[a, b] += w * C[i, b]
-        else:
-            ur[i] = ui
-    for c in range(nv):
-        lr[c] = min(lo[c] * speed, hi[c])
-        hr[c] = max(hi[c] * speed, lo[c])
-
-
-@kernel
-def _release(C: FloatArray, u: FloatArray, x: FloatArray, tol: float, soft: BoolArray) -> int:
-    """Harden the ``soft`` rows that ``x`` over-fulfils (``C_i x < u_i - tol``); return how many.
-
-    A retreat beyond the demand is not a shortfall: such a row is in reach, so it becomes a
-    hard row and no longer pulls toward its demand.
-    """
-    n = 0
-    for i in range(C.shape[0]):
-        if soft[i]:
-            acc = 0.0
-            for c in range(C.shape[1]):
-                acc += C[i, c] * x[c]
-            if acc < u[i] - tol:
-                soft[i] = False
-                n += 1
-    return n
+        uz[i] = min(u[i], _SLACK_MAX)
+        for c in range(nv):
+            Cz[i, c] = C[i, c]
 
 
 @kernel
 def _shortfall(
     C: FloatArray, u: FloatArray, norm: FloatArray, x: FloatArray
-) -> tuple[float, float, float]:
-    """How ``x`` falls short of the unit rows' demand ``C x <= u``, in m/s.
+) -> tuple[float, float]:
+    """How ``x`` falls short of the unit rows' demand ``C x <= u``, in (m/s)^2.
 
-    Returns (sum of squared shortfalls, the same for ``x = 0``, largest shortfall).
+    Returns (sum of squared shortfalls, the same for ``x = 0``: holding still).
     """
     short2 = 0.0
     hold2 = 0.0
-    worst = 0.0
     for i in range(C.shape[0]):
         acc = 0.0
         for c in range(C.shape[1]):
@@ -312,12 +277,10 @@ def _shortfall(
         s = (acc - u[i]) * norm[i]
         if s > 0.0:
             short2 += s * s
-            if s > worst:
-                worst = s
         h = -u[i] * norm[i]
         if h > 0.0:
             hold2 += h * h
-    return short2, hold2, worst
+    return short2, hold2
 
 
 @kernel
@@ -458,29 +421,28 @@ class QpController:
         self._cold_retry = False
         self._budget = cfg.iteration_budget  # Newton steps left in this cycle
         self._eps_primal_inf = float(self._solver.settings.eps_primal_inf)
-        # the relaxed problem, for when the dampers demand a retreat out of reach: each
-        # retreating row out of reach becomes a least-squares cost (RELAX_WEIGHT), in a box of
-        # RELAX_SPEED: the retreat comes as close to the demand as that box allows
-        self._Hr = np.zeros((nv, nv))
-        self._gr = np.zeros(nv)
-        self._ur = np.zeros(self.n_in)
-        self._lr = np.zeros(nv)
-        self._hr = np.zeros(nv)
-        # retreating rows relaxed (soft) / found in reach (hard) by the last relaxed solve
-        self._soft = np.zeros(self.n_in, dtype=bool)
-        self._in_reach = np.zeros(self.n_in, dtype=bool)
-        self._relax = _make_solver(nv, self.n_in, cfg, v_max, self._COLD)
+        # the relaxed problem, for when the dampers demand a retreat out of reach: one slack
+        # per row, z = [x; s], rows [C, -I] z <= u, s >= 0, cost + RELAX_WEIGHT/2 |s|^2: the
+        # retreat comes as close to the demand as the box allows (least squares over rows)
+        nz = nv + self.n_in
+        self._Hz = np.zeros((nz, nz))
+        self._Hz[nv:, nv:] = np.eye(self.n_in) * RELAX_WEIGHT
+        self._gz = np.zeros(nz)
+        self._Cz = np.zeros((self.n_in, nz))
+        self._Cz[:, nv:] = -np.eye(self.n_in)
+        self._uz = np.zeros(self.n_in)
+        self._lz = np.concatenate([-v_max, np.zeros(self.n_in)])
+        self._hz = np.concatenate([v_max, np.full(self.n_in, _SLACK_MAX)])
+        self._relax = _make_solver(nz, self.n_in, cfg, self._hz, self._COLD)
         # warm from the last cycle's relaxed solution (a few iterations when it fits), capped
         # so that a misleading one costs little, then cold: the cycle's solver work is bounded
         self._relax_attempts = (
             (self._WARM, max(1, cfg.max_iter // 2)),
             (self._COLD, cfg.max_iter),
         )
-        # the relaxed problem was solved last cycle (warm start) / this cycle; its demand is
-        # still out of reach (the next cycle starts with the relaxed problem)
+        # the relaxed problem was solved last cycle (its warm start) / this cycle
         self._relax_last = False
         self._relax_now = False
-        self._sticky = False
         self.solves = 0
         self.relaxations = 0
         self.fallbacks = 0
@@ -511,22 +473,20 @@ class QpController:
             )
         _check(x, x, x, self._C, self._u, self._norm, self._viol, x)
         _shortfall(self._C, self._u, self._norm, x)
-        _release(self._C, self._u, x, 1.0, self._soft)
-        _relaxed(
+        _slack_problem(
             self._H,
             self._g,
             self._C,
             self._u,
-            self._soft,
             x,
             x,
             1.0,
-            1.0,
-            self._Hr,
-            self._gr,
-            self._ur,
-            self._lr,
-            self._hr,
+            self._Hz,
+            self._gz,
+            self._Cz,
+            self._uz,
+            self._lz,
+            self._hz,
         )
         self._C[:] = 0.0
         self._u[:] = 0.0
@@ -619,17 +579,11 @@ class QpController:
             H,
             self._g,
         )
-        relaxed_tried = False
-        if self._sticky and self._relax_last and retreat:
-            # the last cycle's demand was out of reach: it rarely is back in reach one period
-            # later, so the relaxed problem comes first (a failing hard solve costs ~100 us)
-            self.relaxations += 1
-            relaxed_tried = True
-            if self._solve_relaxed(out):
-                return ControlStatus.OK
-        self._sticky = False
         box = self.ik.box
         solver = self._solver
+        # the initial guess is set before update(): proxsuite drops the previous result when
+        # it updates under NO_INITIAL_GUESS, and a warm start would then start from nothing
+        solver.settings.initial_guess = self._WARM if self._warm else self._COLD
         solver.update(H=H, g=self._g, C=C, u=u, l_box=box.lo, u_box=box.hi)
         if self._run(out):
             return ControlStatus.OK
@@ -641,10 +595,9 @@ class QpController:
         if retreat:
             # the demanded retreat is out of reach (an obstacle faster than the arm can give
             # way within its joint box): come as close to it as half the box allows, else hold
-            if not relaxed_tried:
-                self.relaxations += 1
-                if self._solve_relaxed(out):
-                    return ControlStatus.OK
+            self.relaxations += 1
+            if self._solve_relaxed(out):
+                return ControlStatus.OK
             # hold instead of retreat: qdot = 0 is now strictly feasible, so the solver's
             # infeasibility test (prone to false alarms on these degenerate problems) is off
             np.maximum(u, RELAX_FLOOR, out=u)
@@ -675,80 +628,52 @@ class QpController:
         )
 
     def _solve_relaxed(self, out: FloatArray) -> bool:
-        """The relaxed problem (:func:`_relaxed`); ``out`` = its joint velocities.
+        """The relaxed problem (:func:`_slack_problem`); ``out`` = its joint velocities.
 
-        Every retreating row starts soft, except those found in reach by the last cycle's
-        relaxed solve (if that fails, all start soft); rows the answer retreats beyond their
-        demand are in reach and are hardened for one more solve (:func:`_release`), so that
-        only the rows out of reach pull toward their demand. Warm-started from the last
-        cycle's relaxed solution when there was one. On success :attr:`_sticky` says whether the
-        demand is still out of reach (a row short by more than ``RELAX_STICKY``), so that the
-        next cycle starts with this problem.
+        Warm-started from the last cycle's relaxed solution when there was one.
         """
-        self._sticky = False
-        C, u, norm, soft, hard = self._C, self._u, self._norm, self._soft, self._in_reach
-        np.less(u, 0.0, out=soft)
-        carried = self._relax_last and bool(hard.any())
-        if carried:  # the rows in reach last cycle start hard: usually one solve, not two
-            np.greater(soft, hard, out=soft)  # soft and not hard
-        x = self._solve_relaxed_once()
-        if x is None and carried:  # one of them is out of reach now
-            np.less(u, 0.0, out=soft)
-            x = self._solve_relaxed_once(again=True)
-        if x is None:
+        nv = self.body.nv
+        box = self.ik.box
+        C, u, norm = self._C, self._u, self._norm
+        lz, hz = self._lz, self._hz
+        _slack_problem(
+            self._H,
+            self._g,
+            C,
+            u,
+            box.lo,
+            box.hi,
+            RELAX_SPEED,
+            self._Hz,
+            self._gz,
+            self._Cz,
+            self._uz,
+            lz,
+            hz,
+        )
+        relax = self._relax
+        st = relax.settings
+        attempts = self._relax_attempts if self._relax_last else self._relax_attempts[1:]
+        st.initial_guess = attempts[0][0]  # before update(), as in _solve
+        relax.update(H=self._Hz, g=self._gz, C=self._Cz, u=self._uz, l_box=lz, u_box=hz)
+        self._relax_now = False
+        for initial, cap in attempts:
+            st.initial_guess = initial
+            if self._budgeted_solve(relax, st, cap):
+                self._relax_now = True
+                break
+        else:
             return False
-        if _release(C, u, x, self.config.row_tolerance, soft):
-            x = self._solve_relaxed_once(again=True)
-            if x is None:
-                return False
-        np.less(u, 0.0, out=hard)
-        np.logical_and(hard, np.logical_not(soft), out=hard)
-        lr, hr = self._lr, self._hr
-        finite, _ = _check(x, lr, hr, C, self._ur, norm, self._viol, out)
+        finite, _ = _check(relax.results.x[:nv], lz[:nv], hz[:nv], C, u, norm, self._viol, out)
         if not finite:
             self._relax_now = False
             return False
         # accepted only if it falls short of the demand by less than holding still would
-        short2, hold2, worst = _shortfall(C, u, norm, out)
+        short2, hold2 = _shortfall(C, u, norm, out)
         if not short2 < hold2:
             return False
         self._warm = False  # the main problem's duals do not fit the next cycle
-        self._sticky = worst > RELAX_STICKY
         return True
-
-    def _solve_relaxed_once(self, again: bool = False) -> FloatArray | None:
-        """Build (:func:`_relaxed`) and solve the relaxed problem; its solution, or None."""
-        box = self.ik.box
-        lr, hr = self._lr, self._hr
-        _relaxed(
-            self._H,
-            self._g,
-            self._C,
-            self._u,
-            self._soft,
-            box.lo,
-            box.hi,
-            RELAX_WEIGHT,
-            RELAX_SPEED,
-            self._Hr,
-            self._gr,
-            self._ur,
-            lr,
-            hr,
-        )
-        relax = self._relax
-        relax.update(H=self._Hr, g=self._gr, C=self._C, u=self._ur, l_box=lr, u_box=hr)
-        st = relax.settings
-        warm = again or self._relax_last
-        attempts = self._relax_attempts if warm else self._relax_attempts[1:]
-        self._relax_now = True
-        for initial, cap in attempts:
-            st.initial_guess = initial
-            if self._budgeted_solve(relax, st, cap):
-                x: FloatArray = relax.results.x
-                return x
-        self._relax_now = False
-        return None
 
     def _budgeted_solve(self, solver: proxqp.dense.QP, st: proxqp.Settings, cap: int) -> bool:
         """Solve with at most ``cap`` outer iterations and what is left of the cycle's budget.

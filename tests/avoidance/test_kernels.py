@@ -10,7 +10,7 @@ from skind.control.base import JointVelocityBox
 from skind.control.body import BodyModel
 from skind.control.ik import LAMBDA_FLOOR, IkController
 from skind.control.params import QpConfig
-from skind.control.qp import QpController, _relaxed, _release, _shortfall
+from skind.control.qp import _SLACK_MAX, QpController, _shortfall, _slack_problem
 from skind.control.task import TaskRef
 from skind.kinematics import Kinematics
 from skind.types import FloatArray, ObstacleCloud
@@ -325,10 +325,11 @@ def test_qp_rows_match_numpy(kin: Kinematics, limits: JointLimits, ik_config: Ik
 
 
 def test_relaxed_problem_matches_numpy() -> None:
-    """The relaxed problem's cost, bounds and box, against numpy; release and shortfall too."""
+    """The relaxed (slack) problem's blocks, bounds and box, and the shortfall, against numpy."""
     rng = np.random.default_rng(5)
+    nv, m = 7, 10
+    nz = nv + m
     for _ in range(50):
-        nv, m = 7, 10
         A = rng.normal(size=(nv, nv))
         H = A @ A.T + np.eye(nv)
         g = rng.normal(size=nv)
@@ -337,31 +338,26 @@ def test_relaxed_problem_matches_numpy() -> None:
         C /= norm[:, None]
         u = rng.normal(0.0, 0.3, m)
         u[rng.random(m) < 0.3] = np.inf  # inactive rows
-        soft = (u < 0.0) & (rng.random(m) < 0.7)
         lo = -rng.uniform(0.5, 2.0, nv)
         hi = rng.uniform(0.5, 2.0, nv)
         lo[0] = 0.2  # out of a position limit: a bound of the wrong sign
-        Hr, gr, ur = np.zeros((nv, nv)), np.zeros(nv), np.zeros(m)
-        lr, hr = np.zeros(nv), np.zeros(nv)
-        _relaxed(H, g, C, u, soft, lo, hi, 1e4, 0.5, Hr, gr, ur, lr, hr)
-        Cs, us = C[soft], u[soft]
-        np.testing.assert_allclose(Hr, H + 1e4 * Cs.T @ Cs, rtol=1e-12, atol=1e-9)
-        np.testing.assert_allclose(gr, g - 1e4 * Cs.T @ us, rtol=1e-12, atol=1e-9)
-        np.testing.assert_array_equal(ur, np.where(soft, np.inf, u))
-        np.testing.assert_array_equal(lr, np.minimum(0.5 * lo, hi))
-        np.testing.assert_array_equal(hr, np.maximum(0.5 * hi, lo))
+        Hz, gz, Cz = np.full((nz, nz), 7.0), np.full(nz, 7.0), np.full((m, nz), 7.0)
+        uz, lz, hz = np.zeros(m), np.full(nz, 7.0), np.full(nz, 7.0)
+        _slack_problem(H, g, C, u, lo, hi, 0.5, Hz, gz, Cz, uz, lz, hz)
+        np.testing.assert_array_equal(Hz[:nv, :nv], H)
+        np.testing.assert_array_equal(gz[:nv], g)
+        np.testing.assert_array_equal(Cz[:, :nv], C)
+        np.testing.assert_array_equal(uz, np.minimum(u, _SLACK_MAX))
+        np.testing.assert_array_equal(lz[:nv], np.minimum(0.5 * lo, hi))
+        np.testing.assert_array_equal(hz[:nv], np.maximum(0.5 * hi, lo))
+        # the slack blocks are the constructor's: left as they are
+        assert np.all(Hz[nv:, :] == 7.0) and np.all(Cz[:, nv:] == 7.0) and np.all(lz[nv:] == 7.0)
         x = rng.normal(0.0, 0.5, nv)
-        before = soft.copy()
-        n = _release(C, u, x, 1e-4, soft)
-        over = before & (C @ x < u - 1e-4)
-        assert n == int(over.sum())
-        np.testing.assert_array_equal(soft, before & ~over)
-        short2, hold2, worst = _shortfall(C, u, norm, x)
+        short2, hold2 = _shortfall(C, u, norm, x)
         s = np.maximum(C @ x - u, 0.0) * norm
         h = np.maximum(-u, 0.0) * norm
         assert short2 == pytest.approx(s @ s, rel=1e-12, abs=1e-15)
         assert hold2 == pytest.approx(h @ h, rel=1e-12, abs=1e-15)
-        assert worst == pytest.approx(s.max(), rel=1e-12, abs=1e-15)
 
 
 # -- flacco: SNS, body bounds, end-effector repulsion ------------------------------------------

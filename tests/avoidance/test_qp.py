@@ -381,11 +381,12 @@ def _link_speed(
     return float(prox.normal[i, 0] @ J @ out)
 
 
-def test_an_out_of_reach_retreat_stays_relaxed_without_a_failing_hard_solve(
+def test_a_relaxed_problem_in_consecutive_cycles_is_warm_started(
     kin: Kinematics, limits: JointLimits, ik_config: IkConfig
 ) -> None:
-    """While the demand stays out of reach, the next cycle starts with the relaxed problem
-    (warm): fewer solves than the first cycle, which tried the hard problem first."""
+    """While the demand stays out of reach, each cycle tries the hard problem first and then
+    solves the relaxed one warm from the last cycle's: fewer Newton steps than the cold first,
+    the same answer."""
     qp = QpController(kin, limits, ik_config, PERIOD, QpConfig(rate_hold_s=0.0, headway=0.0))
     q = np.array(kin.q)
     p, _ = kin.tool_pose()
@@ -393,21 +394,19 @@ def test_an_out_of_reach_retreat_stays_relaxed_without_a_failing_hard_solve(
     cloud = ObstacleCloud(4)
     cloud.set_points(point[None], np.array([[0.0, 0.0, 5.0]]))
     out = np.zeros(7)
-    solves = []
+    steps = []
     answers = []
     for _ in range(3):
-        before = qp.solves
         assert qp.compute(kin, q, np.zeros(7), TaskRef(), cloud, out) is ControlStatus.OK
-        solves.append(qp.solves - before)
+        steps.append(int(qp._relax.results.info.iter))
         answers.append(out.copy())
     assert qp.relaxations == 3 and qp.fallbacks == 0
-    assert solves[0] >= 2  # the hard problem, found infeasible, then the relaxed one
-    assert solves[1] == solves[2] == 1  # the relaxed one only, warm-started
+    assert steps[1] < steps[0] and steps[2] < steps[0]
     np.testing.assert_allclose(answers[1], answers[0], atol=1e-4)
     assert _approach_speed(kin, qp, point, out) < -0.5
 
 
-def test_a_retreat_in_reach_stays_a_hard_row_in_the_relaxed_problem(
+def test_a_retreat_in_reach_is_met_in_full_while_another_is_out_of_reach(
     kin: Kinematics, limits: JointLimits, ik_config: IkConfig
 ) -> None:
     """One obstacle out of reach (5 m/s at the hand), one in reach (2 cm beside the elbow,
