@@ -155,9 +155,6 @@ def main() -> None:
                 f"{s50 - n50:.0f} us)"
             )
         print(f"{kind:<12}{p50:>9.1f}{p99:>9.1f}{times.max():>9.1f}   {note}")
-    # the controllers hold reference cycles: free them before the extension modules check for
-    # leaked instances at interpreter exit
-    gc.collect()
 
 
 if __name__ == "__main__":

@@ -362,8 +362,8 @@ class QpController:
 
     Attributes:
         nominal: (7,) the ``none`` command of the last cycle (rad/s).
-        solves: QP solves so far; relaxations: solves retried with non-negative bounds;
-            fallbacks: cycles that ended in a stop.
+        solves: QP solves so far; relaxations: cycles whose demanded retreat was out of
+            reach (relaxed problem, else hold); fallbacks: cycles that ended in a stop.
         last_error: the last solver failure (status and detail), or None.
 
     """
@@ -418,7 +418,6 @@ class QpController:
         v_max = self.ik.box.v_max
         self._solver = _make_solver(nv, self.n_in, cfg, v_max, self._WARM)
         self._warm = True
-        self._cold_retry = False
         self._budget = cfg.iteration_budget  # Newton steps left in this cycle
         self._eps_primal_inf = float(self._solver.settings.eps_primal_inf)
         # the relaxed problem, for when the dampers demand a retreat out of reach: one slack
@@ -583,14 +582,15 @@ class QpController:
         solver = self._solver
         # the initial guess is set before update(): proxsuite drops the previous result when
         # it updates under NO_INITIAL_GUESS, and a warm start would then start from nothing
-        solver.settings.initial_guess = self._WARM if self._warm else self._COLD
+        warm = self._warm
+        solver.settings.initial_guess = self._WARM if warm else self._COLD
         solver.update(H=H, g=self._g, C=C, u=u, l_box=box.lo, u_box=box.hi)
         if self._run(out):
             return ControlStatus.OK
         infeasible = solver.results.info.status == _INFEASIBLE
         # a failed warm start is retried cold, unless it found the retreat out of reach: then
         # the relaxed problem answers either way (and a cold retry can take 50 iterations)
-        if self._cold_retry and not (retreat and infeasible) and self._run(out):
+        if warm and not (retreat and infeasible) and self._run(out):
             return ControlStatus.OK
         if retreat:
             # the demanded retreat is out of reach (an obstacle faster than the arm can give
@@ -693,10 +693,8 @@ class QpController:
 
     def _run(self, out: FloatArray) -> bool:
         """Solve, warm-started unless the previous solve failed (its duals would mislead)."""
-        warm = self._warm
-        self._cold_retry = warm  # a failed warm start is retried cold
         st = self._solver.settings
-        st.initial_guess = self._WARM if warm else self._COLD
+        st.initial_guess = self._WARM if self._warm else self._COLD
         self._warm = self._budgeted_solve(self._solver, st, self.config.max_iter) and (
             self._accept(out)
         )
