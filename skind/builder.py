@@ -23,8 +23,8 @@ from skind.control.task import TaskRef
 from skind.errors import ConfigError
 from skind.kinematics import Kinematics, resolve_urdf
 from skind.limiter import Limiter
-from skind.localization import CapsuleSelfFilter, SkinPerception
-from skind.self_filter import own_capsules
+from skind.localization import SkinPerception
+from skind.self_filter import layout_self_filter
 from skind.skin_layout import ResolvedLayout, make_emulator, resolve_layout
 from skind.tracking import GoalTracker
 from skind.types import ObstacleCloud
@@ -122,11 +122,9 @@ def build_components(cfg: SkindConfig, recorder: Any = None) -> Components:
     links = [f.name for f in kin.model.frames]
     layout = resolve_layout(cfg.skin, links=links)
     cloud = ObstacleCloud(capacity=max(512, layout.n_sensors))
-    margin = r.body.self_filter_margin
     # the capsule self filter, run inside the localizer's compiled cycle; a sensor ignores the
     # capsules of its own link that contain it (skind.self_filter)
-    own = own_capsules(r.body, layout.sensor_link, layout.sensor_mount[:, :3, 3], margin)
-    self_filter = CapsuleSelfFilter(body, margin, own=own)
+    self_filter = layout_self_filter(body, r.body, layout)
     perception = SkinPerception.from_layout(layout, kin, cloud, self_filter=self_filter)
     perception.localizer.memory_s = cfg.skin.memory_s
     controller = make_controller(

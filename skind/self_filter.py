@@ -14,14 +14,20 @@ whose volume (plus the margin) contains the sensor's origin: :func:`own_capsules
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from skind.control.params import BodyConfig
+from skind.localization import CapsuleSelfFilter
 from skind.types import FloatArray
 
-__all__ = ["own_capsules"]
+if TYPE_CHECKING:
+    from skind.control.body import BodyModel
+    from skind.skin_layout import ResolvedLayout
+
+__all__ = ["layout_self_filter", "own_capsules"]
 
 BoolArray = NDArray[np.bool_]
 
@@ -52,3 +58,16 @@ def own_capsules(
         dist = np.linalg.norm(p - (a + s[:, None] * ab), axis=1)
         out[rows, c] = dist <= cap.radius + margin
     return out
+
+
+def layout_self_filter(
+    body: BodyModel, cfg: BodyConfig, layout: ResolvedLayout
+) -> CapsuleSelfFilter:
+    """The daemon's self filter for ``layout``.
+
+    ``body``'s capsules grown by ``cfg.self_filter_margin`` (m); each sensor ignores the
+    capsules of its own link that contain it (:func:`own_capsules`).
+    """
+    margin = cfg.self_filter_margin
+    own = own_capsules(cfg, layout.sensor_link, layout.sensor_mount[:, :3, 3], margin)
+    return CapsuleSelfFilter(body, margin, own=own)

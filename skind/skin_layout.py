@@ -267,18 +267,18 @@ def _ring(
     )
 
 
-#: 117 sensors in 13 rings on links 1..7 (thesis §3.2.2: rings in cylindrical coordinates), plus
-#: 45 on explicit units (DEFAULT_UNITS: hand, wrist, elbow): 162 in all, as in the seed's
+#: 114 sensors in 13 rings on links 1..7 (thesis §3.2.2: rings in cylindrical coordinates), plus
+#: 48 on explicit units (DEFAULT_UNITS: hand, wrist, elbow): 162 in all, as in the seed's
 #: simulation. Each ring's centre offset (x0, y0) and radius r were fitted so that every sensor
 #: sits 4-22 mm outside its link's pybullet collision hull along its beam, and the arcs leave out
 #: the directions in which a sensor would see the arm's own body in the ready pose ``q_home``;
 #: tests/skin/test_layout.py re-checks both by ray casting. The sensor counts per link follow a
-#: coverage analysis (a 6 cm sphere 8-15 cm from each capsule, in all directions, in six poses):
-#: the base links, which move little, have fewer sensors than the elbow, wrist and hand. 26
-#: units, 60 PROX banks, 3,000 PROX frames/s. Bus ``skin0`` carries links 1-3, the wrist's top,
-#: front, front edge and side and the elbow's faces (11 units, 68 sensors, 17.7 % load),
-#: ``skin1`` links 4-7 and the hand (15 units, 94 sensors, 24.7 %), both under 70 % even with
-#: every unit streaming IMU frames for calibration (46 % and 64 %).
+#: coverage analysis (a 6 cm sphere 5-15 cm from each capsule, in all directions, in up to nine
+#: poses, ray cast in pybullet): the base links, which move little, have fewer sensors than the
+#: elbow, wrist and hand. 25 units, 60 PROX banks, 3,000 PROX frames/s. Bus ``skin0`` carries
+#: links 1-3, the wrist's top, front, front edge and side and the elbow's faces (11 units, 68
+#: sensors, 17.7 % load), ``skin1`` links 4-7 and the hand (14 units, 94 sensors, 24.6 %), both
+#: under 70 % even with every unit streaming IMU frames for calibration (46 % and 61 %).
 DEFAULT_RINGS: tuple[RingSpec, ...] = (
     _ring(1, "skin0", 6, z=-0.130, r=0.076, arc_deg=(0, 360), y0=-0.010, per_unit=6),
     _ring(
@@ -333,8 +333,9 @@ DEFAULT_RINGS: tuple[RingSpec, ...] = (
     _ring(5, "skin1", 7, z=-0.170, r=0.076, arc_deg=(25, 330), y0=0.025, per_unit=7),
     _ring(5, "skin1", 10, z=-0.100, r=0.076, arc_deg=(0, 360), y0=0.040, per_unit=10),
     _ring(6, "skin1", 3, z=0.000, r=0.092, arc_deg=(90, 165), x0=0.030, y0=-0.025),
-    # below the hand, whose hull reaches down to z = 0.081 m in link 7's frame
-    _ring(7, "skin1", 12, z=0.066, r=0.056, arc_deg=(160, 375), x0=0.005, y0=-0.005),
+    # below the hand, whose hull reaches down to z = 0.081 m in link 7's frame (9 sensors: with
+    # 12, three of them saw nothing the others did not, and moved to the back of the hand)
+    _ring(7, "skin1", 9, z=0.066, r=0.056, arc_deg=(160, 375), x0=0.005, y0=-0.005, per_unit=9),
 )
 _H = math.pi / 2
 
@@ -349,14 +350,16 @@ def _hand_unit(uid: int, sensors: tuple[SensorMount, ...]) -> UnitConfig:
     )
 
 
-#: 25 sensors on the hand (panda_hand frame: x across the palm, y along the finger travel, z
-#: towards the fingertips): 3 looking forward (+x), 2 backward-sideways (-x, yawed 45° and
-#: tilted 40° towards the fingertips, so that the wrist and the robot's base stay out of view),
-#: one towards the fingertips tilted back, 2 from the back of the hand towards the fingertips,
-#: one out of each end of the hand (+-y), 4 towards the fingertips (+z) just outside the
-#: fingers' travel, 5 forward-down from the front edge, 4 out of the corners and 2 low at the
-#: ends beside the fingers. Without them the hand and the space around the fingertips, where
-#: most contacts happen, would be blind.
+#: 28 sensors on the hand (panda_hand frame: x across the palm, y along the finger travel, z
+#: towards the fingertips): 3 looking forward (+x), 3 backward (-x, tilted 17° towards the
+#: fingertips; the middle one sees the upper arm 0.3 m away in the ready pose, which the self
+#: filter drops), 2 backward-sideways (-x, yawed 45° and tilted 40° towards the fingertips), one
+#: towards the fingertips tilted back, 2 from the back of the hand towards the fingertips, one
+#: out of each end of the hand (+-y), 4 towards the fingertips (+z) just outside the fingers'
+#: travel, 5 forward-down from the front edge, 4 out of the corners and 2 low at the ends beside
+#: the fingers. Without them the hand and the space around the fingertips, where most contacts
+#: happen, would be blind; without the 3 backward ones a sphere closing on the back of the hand
+#: went unseen from 8 cm to 1 cm.
 _BACK_TILT = math.radians(40.0)
 
 DEFAULT_UNITS: tuple[UnitConfig, ...] = (
@@ -365,6 +368,11 @@ DEFAULT_UNITS: tuple[UnitConfig, ...] = (
         (
             *(SensorMount(xyz=(0.040, y, 0.035), rpy=(0.0, _H, 0.0)) for y in (-0.07, 0.0, 0.07)),
             SensorMount(xyz=(0.0, -0.106, 0.035), rpy=(_H, 0.0, 0.0)),
+            # the back of the hand (-x), tilted 17 deg towards the fingertips: straight back
+            # and yawed 19 deg out to both sides
+            SensorMount(xyz=(-0.0312, 0.0, 0.0444), rpy=(0.0, 1.2793, math.pi)),
+            SensorMount(xyz=(-0.0308, 0.0558, 0.0443), rpy=(0.0, 1.2949, 2.8049)),
+            SensorMount(xyz=(-0.0308, -0.0558, 0.0443), rpy=(0.0, 1.2949, -2.8049)),
         ),
     ),
     _hand_unit(

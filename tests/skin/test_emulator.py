@@ -15,9 +15,11 @@ from hal.sim_world import SimWorld
 from hal.skin import SkinSource
 from hal.skin_emulator import EmulatedUnit, SkinEmulator, open_emulator_buses
 from skind.builder import sensing_proxy
+from skind.control.body import BodyModel
 from skind.control.params import BodyConfig
 from skind.kinematics import Kinematics, resolve_urdf
-from skind.localization import UNKNOWN, Localizer
+from skind.localization import POINT, UNKNOWN, Localizer
+from skind.self_filter import layout_self_filter
 from skind.skin_layout import (
     ResolvedLayout,
     SkinConfig,
@@ -36,7 +38,8 @@ SPHERE_R = 0.12
 
 
 class Rig:
-    """World + emulator -> virtual buses -> skin source -> localizer, stepped in sim time."""
+    """World + emulator -> virtual buses -> skin source -> localizer (with the daemon's self
+    filter), stepped in sim time."""
 
     def __init__(
         self,
@@ -59,7 +62,10 @@ class Rig:
             owns_buses=True,
             **emu_kwargs,  # type: ignore[arg-type]
         )
-        self.loc = Localizer(self.layout, kin)
+        self.body = BodyModel(kin, BodyConfig())
+        self.loc = Localizer(
+            self.layout, kin, self_filter=layout_self_filter(self.body, BodyConfig(), self.layout)
+        )
         self.cloud = ObstacleCloud(256)
         self.t = 0.0
         self.q = Q_HOME.copy()
@@ -72,6 +78,7 @@ class Rig:
         self.emu.tick(self.t)
         self.source.poll(self.t)
         self.kin.update(self.q)
+        self.body.update(self.kin)
         self.loc.update(self.kin, self.source.raw_mm, self.source.t_rx, self.t, self.cloud)
         self.t = round(self.t + DT, 9)
 
@@ -157,6 +164,36 @@ def test_sphere_points_lie_on_its_surface_in_the_base_frame_while_moving(rig: Ri
     assert len(stored) > 10 * len(errors)
     assert set(stored) <= set(errors)
     assert rig.loc.n_unknown == 0
+
+
+#: poses the arm holds in the self-filter test: the ready pose, reaching out low, turned left,
+#: folded back (the hand's back-facing sensors see the upper arm or the base in some of them)
+HOLD_POSES = (
+    Q_HOME,
+    np.array([0.0, 0.3, 0.0, -2.0, 0.0, 2.4, 0.785]),
+    np.array([0.8, 0.1, -0.2, -1.4, 0.0, 1.5, 1.2]),
+    np.array([0.0, -0.5, 0.0, -2.8, 0.0, 2.5, 0.785]),
+)
+
+
+def test_sensors_that_see_the_robot_read_it_and_publish_nothing(rig: Rig) -> None:
+    """A beam that meets the arm's own body gives a valid reading (POINT, the arm's surface)
+    that the self filter keeps out of the cloud, in every held pose; no obstacle, no point.
+    (The other POINT readings are the floor, below ``floor_z``.)"""
+    seeing: set[int] = set()
+    for q in HOLD_POSES:
+        rig.step(q)
+        rig.run(0.1)  # every sensor reports at least twice at this pose
+        assert rig.loc.n_unknown == 0
+        assert rig.cloud.n == 0, f"points {rig.cloud.valid_points} published at rest, q={q}"
+        floor_z = rig.layout.floor_z
+        assert floor_z is not None
+        point = np.flatnonzero((rig.loc.state == POINT) & (rig.loc.points[:, 2] > floor_z))
+        seeing.update(int(i) for i in point)
+        # each such reading is the robot's surface: within the grown capsules, as filtered
+        assert rig.loc.self_filter is not None
+        assert rig.loc.self_filter(rig.loc.points[point]).all()
+    assert seeing  # the test covers sensors that do see the robot
 
 
 def test_silencing_a_unit_makes_exactly_its_sensors_unknown_after_stale_after(rig: Rig) -> None:

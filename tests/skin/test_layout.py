@@ -33,12 +33,12 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_default_layout_has_162_sensors_on_small_units() -> None:
     r = resolve_layout(SkinConfig())
     assert r.n_sensors == 162
-    assert len(r.units) == 26  # 17 ring units, 5 on the hand, 2 on the wrist, 2 on the elbow
+    assert len(r.units) == 25  # 16 ring units, 5 on the hand, 2 on the wrist, 2 on the elbow
     assert sum(u.n_sensors for u in r.units) == 162
     assert all(3 <= u.n_sensors <= 12 for u in r.units)  # realistic boards, far below 48
     links = {f"panda_link{i}" for i in range(1, 8)} | {"panda_hand"}
     assert {link for link in r.sensor_link} == links
-    assert sum(1 for link in r.sensor_link if link == "panda_hand") == 25
+    assert sum(1 for link in r.sensor_link if link == "panda_hand") == 28
     for b in r.buses:  # ids unique per bus
         ids = [r.units[u].unit_id for u in b.units]
         assert len(ids) == len(set(ids))
@@ -72,19 +72,19 @@ def test_layout_over_70_percent_is_refused_naming_bus_and_load() -> None:
         units=(),
         rates=SkinRates(imu_streaming=True),
     )
-    # 2,100 PROX (42 banks) + 17 x 10 STATUS + 17 x 200 IMU frames/s, 130 bit, at 1 Mbit/s
-    expected = (2100 + 170 + 3400) * 130 / 1e6
+    # 2,050 PROX (41 banks) + 16 x 10 STATUS + 16 x 200 IMU frames/s, 130 bit, at 1 Mbit/s
+    expected = (2050 + 160 + 3200) * 130 / 1e6
     with pytest.raises(ConfigError) as info:
         resolve_layout(one_bus, path="skin.toml")
     err = info.value
     assert err.key == "skin.buses[0]"
     assert err.path == "skin.toml"
     assert "'skin0'" in err.problem
-    assert f"{100 * expected:.1f} %" in err.problem  # 73.7 %
+    assert f"{100 * expected:.1f} %" in err.problem  # 70.3 %
     assert "70 %" in err.problem
     # the same buses without IMU streaming fit
     ok = resolve_layout(one_bus.model_copy(update={"rates": SkinConfig().rates}))
-    assert ok.buses[0].load == pytest.approx(2270 * 130 / 1e6)
+    assert ok.buses[0].load == pytest.approx(2210 * 130 / 1e6)
 
 
 def test_layout_json_shape_exactly() -> None:
@@ -200,9 +200,13 @@ def test_explicit_units_and_errors(tmp_path: Path) -> None:
     assert info.value.key == "skin.stale_after" and info.value.path == str(bad)
 
 
-def test_no_sensor_sees_the_robot_at_rest_and_origins_sit_on_the_hull(world: SimWorld) -> None:
-    """At q_home, every beam's first hit up to max range is not the robot; every sensor origin
-    lies outside its link's pybullet collision hull, at most 25 mm from it."""
+def test_no_sensor_sees_the_robot_near_at_rest_and_origins_sit_on_the_hull(
+    world: SimWorld,
+) -> None:
+    """At q_home, no beam meets the robot within 0.25 m (a sensor sees the space around its
+    own link; the back of the hand looks towards the upper arm, 0.3 m away, whose own skin
+    covers it); every sensor origin lies outside its link's pybullet collision hull, at most
+    25 mm from it."""
     r = resolve_layout(SkinConfig())
     c = world.client
     origins = np.zeros((r.n_sensors, 3))
@@ -216,8 +220,8 @@ def test_no_sensor_sees_the_robot_at_rest_and_origins_sit_on_the_hull(world: Sim
         beams[i] = R @ T[:3, :3] @ r.sensor_axis[i]
     ends = origins + beams * r.max_range[:, None]
     hits = pb.rayTestBatch(origins.tolist(), ends.tolist(), physicsClientId=c)
-    seen = [i for i, h in enumerate(hits) if h[0] == world.robot]
-    assert seen == [], f"sensors {seen} see the robot's own body at rest"
+    near = [i for i, h in enumerate(hits) if h[0] == world.robot and h[2] * r.max_range[i] < 0.25]
+    assert near == [], f"sensors {near} see the robot's own body within 0.25 m at rest"
     # from 50 mm outside, towards the link: the surface is met at or behind the origin
     start = origins + 0.05 * beams
     stop = origins - 0.05 * beams
