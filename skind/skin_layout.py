@@ -267,30 +267,33 @@ def _ring(
     )
 
 
-#: 114 sensors in 13 rings on links 1..7 (thesis §3.2.2: rings in cylindrical coordinates), plus
-#: 48 on explicit units (DEFAULT_UNITS: hand, wrist, elbow): 162 in all, as in the seed's
-#: simulation. Each ring's centre offset (x0, y0) and radius r were fitted so that every sensor
-#: sits 4-22 mm outside its link's pybullet collision hull along its beam, and the arcs leave out
-#: the directions in which a sensor would see the arm's own body in the ready pose ``q_home``;
-#: tests/skin/test_layout.py re-checks both by ray casting. The sensor counts per link follow a
-#: coverage analysis (a 6 cm sphere 5-15 cm from each capsule, in all directions, in up to nine
-#: poses, ray cast in pybullet): the base links, which move little, have fewer sensors than the
-#: elbow, wrist and hand. 25 units, 60 PROX banks, 3,000 PROX frames/s. Bus ``skin0`` carries
-#: links 1-3, the wrist's top, front, front edge and side and the elbow's faces (11 units, 68
-#: sensors, 17.7 % load), ``skin1`` links 4-7 and the hand (14 units, 94 sensors, 24.6 %), both
-#: under 70 % even with every unit streaming IMU frames for calibration (46 % and 61 %).
+#: 107 sensors in 13 rings on links 1..7 (thesis §3.2.2: rings in cylindrical coordinates), plus
+#: 55 on explicit units (DEFAULT_UNITS: hand, wrist, elbow, forearm): 162 in all, as in the
+#: seed's simulation. Each ring's centre offset (x0, y0) and radius r were fitted so that every
+#: sensor sits 4-22 mm outside its link's pybullet collision hull along its beam, and the arcs
+#: leave out the directions in which a sensor would see the arm's own body in the ready pose
+#: ``q_home``; tests/skin/test_layout.py re-checks both by ray casting. The sensor counts and the
+#: explicit mounts follow a coverage analysis, ray cast in pybullet: a 6 cm sphere 5 and 9 cm
+#: from each capsule, in all directions, in nine poses, 9,748 placements; 93 % of them are seen
+#: by at least one beam. Sensors that saw nothing another did not were moved to mounts chosen
+#: greedily on the hulls for the placements nobody saw. 24 units, 61 PROX banks, 3,050 PROX
+#: frames/s. Bus ``skin0`` carries links 1-3, the wrist's top, front, front edge and side and the
+#: elbow's faces (9 units, 64 sensors, 17.4 % load), ``skin1`` links 4-7, the forearm's elbow end
+#: and the hand (15 units, 98 sensors, 25.4 %), both under 70 % even with every unit streaming
+#: IMU frames for calibration (41 % and 64 %).
 DEFAULT_RINGS: tuple[RingSpec, ...] = (
     _ring(1, "skin0", 6, z=-0.130, r=0.076, arc_deg=(0, 360), y0=-0.010, per_unit=6),
+    # 5 sensors: with 8, none saw anything the 10 below did not (three moved to the elbow)
     _ring(
         2,
         "skin0",
-        8,
+        5,
         z=0.170,
         r=0.066,
         arc_deg=(30, 345),
         y0=0.005,
         frame_rpy=_ALONG_MINUS_Y,
-        per_unit=8,
+        per_unit=5,
     ),
     _ring(
         2,
@@ -304,8 +307,9 @@ DEFAULT_RINGS: tuple[RingSpec, ...] = (
         frame_rpy=_ALONG_MINUS_Y,
         per_unit=10,
     ),
-    _ring(3, "skin0", 12, z=-0.100, r=0.072, arc_deg=(25, 335), x0=0.010, y0=0.005),
-    _ring(3, "skin0", 12, z=-0.060, r=0.060, arc_deg=(100, 320)),
+    # 9 and 11 sensors: with 12 and 12, four saw nothing the others did not (moved to link 5)
+    _ring(3, "skin0", 9, z=-0.100, r=0.072, arc_deg=(25, 335), x0=0.010, y0=0.005, per_unit=9),
+    _ring(3, "skin0", 11, z=-0.060, r=0.060, arc_deg=(100, 320), per_unit=11),
     _ring(
         4,
         "skin1",
@@ -350,16 +354,17 @@ def _hand_unit(uid: int, sensors: tuple[SensorMount, ...]) -> UnitConfig:
     )
 
 
-#: 28 sensors on the hand (panda_hand frame: x across the palm, y along the finger travel, z
+#: 29 sensors on the hand (panda_hand frame: x across the palm, y along the finger travel, z
 #: towards the fingertips): 3 looking forward (+x), 3 backward (-x, tilted 17° towards the
 #: fingertips; the middle one sees the upper arm 0.3 m away in the ready pose, which the self
 #: filter drops), 2 backward-sideways (-x, yawed 45° and tilted 40° towards the fingertips), one
 #: towards the fingertips tilted back, 2 from the back of the hand towards the fingertips, one
-#: out of each end of the hand (+-y), 4 towards the fingertips (+z) just outside the fingers'
-#: travel, 5 forward-down from the front edge, 4 out of the corners and 2 low at the ends beside
-#: the fingers. Without them the hand and the space around the fingertips, where most contacts
-#: happen, would be blind; without the 3 backward ones a sphere closing on the back of the hand
-#: went unseen from 8 cm to 1 cm.
+#: out of each end of the hand (+-y), one up and out from the top of the -y end, 4 towards the
+#: fingertips (+z) just outside the fingers' travel, 5 forward-down from the front edge (the
+#: middle one almost straight down, past the fingers), 4 out of
+#: the corners and 2 low at the ends beside the fingers. Without them the hand and the space
+#: around the fingertips, where most contacts happen, would be blind; without the 3 backward
+#: ones a sphere closing on the back of the hand went unseen from 8 cm to 1 cm.
 _BACK_TILT = math.radians(40.0)
 
 DEFAULT_UNITS: tuple[UnitConfig, ...] = (
@@ -394,14 +399,23 @@ DEFAULT_UNITS: tuple[UnitConfig, ...] = (
         ),
     ),
     _hand_unit(
-        102, tuple(SensorMount(xyz=(x, y, 0.075)) for x in (-0.02, 0.02) for y in (-0.085, 0.085))
+        102,
+        (
+            *(SensorMount(xyz=(x, y, 0.075)) for x in (-0.02, 0.02) for y in (-0.085, 0.085)),
+            # from the top of the hand's -y end, up (towards the wrist) and out
+            SensorMount(xyz=(0.0167, -0.0900, -0.0138), rpy=(0.0, 2.5712, -1.3022)),
+        ),
     ),
-    # forward and towards the fingertips, from the front edge of the hand's base
+    # forward and towards the fingertips, from the front edge of the hand's base; the middle one
+    # tilted only 15 deg forward, past the fingers to the space below their tips
     _hand_unit(
         103,
-        tuple(
-            SensorMount(xyz=(0.036, y, 0.066), rpy=(0.0, _H / 2, 0.0))
-            for y in (-0.08, -0.04, 0.0, 0.04, 0.08)
+        (
+            *(
+                SensorMount(xyz=(0.036, y, 0.066), rpy=(0.0, _H / 2, 0.0))
+                for y in (-0.08, -0.04, 0.04, 0.08)
+            ),
+            SensorMount(xyz=(0.0222, 0.0, 0.0632), rpy=(0.0, math.radians(15.0), 0.0)),
         ),
     ),
     # on top of the wrist (link 6's +y is up in the ready pose): a 2 x 2 fan tilted +-24 deg
@@ -455,7 +469,22 @@ DEFAULT_UNITS: tuple[UnitConfig, ...] = (
             SensorMount(xyz=(0.1227, 0.0627, -0.0299), rpy=(0.0, 2.0304, _H / 2)),
         ),
     ),
-    # the elbow's faces between the rings: link 3's +y and +z, link 4's +z and -x
+    # the forearm's elbow end, towards the elbow (link 5's -z) and out to both sides (placed
+    # like the elbow's back, below)
+    UnitConfig(
+        id=109,
+        bus="skin1",
+        link="panda_link5",
+        mount=PoseMount(xyz=(0.0, 0.0, 0.0)),
+        sensors=(
+            SensorMount(xyz=(-0.0171, 0.0881, -0.2000), rpy=(0.0, 3.0124, 2.2309)),
+            SensorMount(xyz=(-0.0545, -0.0060, -0.1629), rpy=(0.0, 2.6718, -2.2189)),
+            SensorMount(xyz=(0.0571, 0.0132, -0.0985), rpy=(0.0, 2.1834, -0.6019)),
+        ),
+    ),
+    # the elbow's faces between the rings: link 3's +y and +z, link 4's +z and -x, and the
+    # back of the elbow's knuckle, diagonally out to both sides (placed by a greedy search over
+    # mounts on the hulls for the coverage analysis' blind samples)
     UnitConfig(
         id=107,
         bus="skin0",
@@ -465,6 +494,7 @@ DEFAULT_UNITS: tuple[UnitConfig, ...] = (
             SensorMount(xyz=(0.041, 0.101, -0.040), rpy=(0.0, _H, _H)),
             SensorMount(xyz=(0.041, 0.021, 0.046), rpy=(0.0, 0.0, 0.0)),
             SensorMount(xyz=(0.041, 0.094, 0.033), rpy=(0.0, _H / 2, _H)),
+            SensorMount(xyz=(0.0249, 0.0659, 0.0289), rpy=(0.0, 1.1502, 2.7659)),
         ),
     ),
     UnitConfig(
@@ -476,6 +506,8 @@ DEFAULT_UNITS: tuple[UnitConfig, ...] = (
             SensorMount(xyz=(-0.038, 0.038, 0.103), rpy=(0.0, 0.0, 0.0)),
             SensorMount(xyz=(-0.130, 0.038, 0.024), rpy=(0.0, _H, math.pi)),
             SensorMount(xyz=(-0.087, 0.038, 0.073), rpy=(0.0, _H / 2, math.pi)),
+            SensorMount(xyz=(-0.0631, 0.1263, 0.0585), rpy=(0.0, 1.2043, 1.8492)),
+            SensorMount(xyz=(-0.0602, -0.0102, 0.0821), rpy=(0.0, 0.8741, -1.3337)),
         ),
     ),
 )

@@ -455,7 +455,12 @@ def test_field_of_view_sees_an_off_axis_target_at_its_nearest_range(
     r = Rig(world, kin, skin_cfg, seed=1, fov=np.radians(fov_deg), fov_rays=6, rays=rays)
     try:
         r.run(0.05)
-        s = 120  # a forearm sensor
+        # a forearm sensor that reads free space at rest
+        s = next(
+            i
+            for i in range(r.layout.n_sensors)
+            if r.layout.sensor_link[i] == "panda_link5" and r.source.raw_mm[i] == 0xFFFF
+        )
         o, a = r.loc.origins[s].copy(), r.loc.beams[s].copy()
         u = np.cross(a, [0.0, 0.0, 1.0])
         u /= np.linalg.norm(u)

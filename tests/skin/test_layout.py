@@ -18,6 +18,7 @@ from skind.errors import ConfigError
 from skind.skin_layout import (
     BITS_PER_FRAME,
     DEFAULT_RINGS,
+    DEFAULT_UNITS,
     SkinConfig,
     SkinRates,
     cylindrical_matrix,
@@ -33,12 +34,13 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_default_layout_has_162_sensors_on_small_units() -> None:
     r = resolve_layout(SkinConfig())
     assert r.n_sensors == 162
-    assert len(r.units) == 25  # 16 ring units, 5 on the hand, 2 on the wrist, 2 on the elbow
+    # 14 ring units, 5 on the hand, 2 on the wrist, 2 on the elbow, 1 on the forearm
+    assert len(r.units) == 24
     assert sum(u.n_sensors for u in r.units) == 162
     assert all(3 <= u.n_sensors <= 12 for u in r.units)  # realistic boards, far below 48
     links = {f"panda_link{i}" for i in range(1, 8)} | {"panda_hand"}
     assert {link for link in r.sensor_link} == links
-    assert sum(1 for link in r.sensor_link if link == "panda_hand") == 28
+    assert sum(1 for link in r.sensor_link if link == "panda_hand") == 29
     for b in r.buses:  # ids unique per bus
         ids = [r.units[u].unit_id for u in b.units]
         assert len(ids) == len(set(ids))
@@ -60,31 +62,32 @@ def test_bus_load_is_computed_from_the_layout() -> None:
         assert b.load == pytest.approx(frames * BITS_PER_FRAME / 1e6)
         assert b.load_imu == pytest.approx((frames + len(b.units) * 200.0) * BITS_PER_FRAME / 1e6)
         assert b.load_imu < 0.70  # IMU calibration fits on every default bus
-    # 60 banks at 50 Hz: 3,000 PROX frames/s for 162 sensors (the spec's 2,700 plus the banks
+    # 61 banks at 50 Hz: 3,050 PROX frames/s for 162 sensors (the spec's 2,700 plus the banks
     # that the units of 4, 5, 7 and 10 sensors leave partly empty)
-    assert sum(r.units[u].n_banks for b in r.buses for u in b.units) == 60
+    assert sum(r.units[u].n_banks for b in r.buses for u in b.units) == 61
     assert sum(r.units[u].n_sensors for b in r.buses for u in b.units) == 162
 
 
 def test_layout_over_70_percent_is_refused_naming_bus_and_load() -> None:
     one_bus = SkinConfig(
         rings=tuple(ring.model_copy(update={"bus": "skin0"}) for ring in DEFAULT_RINGS),
-        units=(),
+        units=tuple(unit.model_copy(update={"bus": "skin0"}) for unit in DEFAULT_UNITS),
         rates=SkinRates(imu_streaming=True),
     )
-    # 2,050 PROX (41 banks) + 16 x 10 STATUS + 16 x 200 IMU frames/s, 130 bit, at 1 Mbit/s
-    expected = (2050 + 160 + 3200) * 130 / 1e6
+    # the whole skin on one bus: 3,050 PROX (61 banks) + 24 x 10 STATUS + 24 x 200 IMU
+    # frames/s, 130 bit, at 1 Mbit/s
+    expected = (3050 + 240 + 4800) * 130 / 1e6
     with pytest.raises(ConfigError) as info:
         resolve_layout(one_bus, path="skin.toml")
     err = info.value
     assert err.key == "skin.buses[0]"
     assert err.path == "skin.toml"
     assert "'skin0'" in err.problem
-    assert f"{100 * expected:.1f} %" in err.problem  # 70.3 %
+    assert f"{100 * expected:.1f} %" in err.problem  # 105.2 %
     assert "70 %" in err.problem
     # the same buses without IMU streaming fit
     ok = resolve_layout(one_bus.model_copy(update={"rates": SkinConfig().rates}))
-    assert ok.buses[0].load == pytest.approx(2210 * 130 / 1e6)
+    assert ok.buses[0].load == pytest.approx(3290 * 130 / 1e6)
 
 
 def test_layout_json_shape_exactly() -> None:
