@@ -47,9 +47,10 @@ weighted ``RELAX_WEIGHT``, with the box narrowed to ``RELAX_SPEED`` of itself, s
 comes as close to the demand as half the arm's speed allows (giving way, not flailing). It is
 taken only if it falls short of the demand by less than holding still would; it is
 warm-started from the last cycle's relaxed solution when there was one. (It is never taken
-without trying the hard problem first: its half box can fall short where the full box would
-not.) Else the negative right-hand sides are raised to ``RELAX_FLOOR`` (hold the distance
-instead of retreating, so ``qdot = 0`` is strictly feasible).
+without trying the hard problem first, as its half box can fall short where the full box would
+not, unless a row alone is out of the full box's reach: then the hard problem is infeasible
+and is not solved.) Else the negative right-hand sides are raised to ``RELAX_FLOOR`` (hold
+the distance instead of retreating, so ``qdot = 0`` is strictly feasible).
 :attr:`QpController.relaxations` counts these cycles; if the hold fails too (or the budget is
 spent), or the result is not finite or violates a row by more than ``row_tolerance``, ``out``
 is zeros and :attr:`ControlStatus.FALLBACK_STOP` is returned (:attr:`QpController.fallbacks`).
@@ -88,6 +89,10 @@ RELAX_WEIGHT = 1e4
 RELAX_SPEED = 0.5
 #: bound (m/s) of a row slack, and of an inactive row in the relaxed problem
 _SLACK_MAX = 1e3
+#: what :func:`_unit_rows` found: no row demands a retreat, some do, one is out of reach
+NO_RETREAT, RETREAT, OUT_OF_REACH = 0, 1, 2
+#: (m/s per unit row) a row whose best over the box misses its bound by more is out of reach
+_REACH_TOL = 1e-9
 
 
 @kernel
@@ -185,13 +190,17 @@ def _unit_rows(
     nominal: FloatArray,
     H: FloatArray,
     g: FloatArray,
-) -> bool:
+    lo: FloatArray,
+    hi: FloatArray,
+) -> int:
     """Unit damper rows (inactive rows zeroed, dead ones dropped) and the cost ``H``, ``g``.
 
-    Returns whether a row demands a retreat (a bound below zero).
+    Returns ``NO_RETREAT``, ``RETREAT`` (a bound below zero) or ``OUT_OF_REACH``: a row's demand
+    cannot be met anywhere in the box ``lo <= x <= hi`` (its least ``C_i x`` over the box is
+    above ``u_i``), so the problem is infeasible without solving it.
     """
     nv = C.shape[1]
-    retreat = False
+    retreat = NO_RETREAT
     for i in range(C.shape[0]):
         s = 0.0
         for c in range(nv):
@@ -209,7 +218,13 @@ def _unit_rows(
             C[i, c] /= nrm
         u[i] /= nrm
         if u[i] < 0.0:
-            retreat = True
+            best = 0.0  # the least C_i x over the box
+            for c in range(nv):
+                best += min(C[i, c] * lo[c], C[i, c] * hi[c])
+            if best > u[i] + _REACH_TOL:
+                retreat = OUT_OF_REACH
+            elif retreat == NO_RETREAT:
+                retreat = RETREAT
     for a in range(nv):
         for b in range(nv):
             acc = 0.0
@@ -363,7 +378,9 @@ class QpController:
     Attributes:
         nominal: (7,) the ``none`` command of the last cycle (rad/s).
         solves: QP solves so far; relaxations: cycles whose demanded retreat was out of
-            reach (relaxed problem, else hold); fallbacks: cycles that ended in a stop.
+            reach (relaxed problem, else hold); out_of_reach: those of them in which a row's
+            demand was beyond the whole box, so the hard problem was not solved; fallbacks:
+            cycles that ended in a stop.
         last_error: the last solver failure (status and detail), or None.
 
     """
@@ -444,6 +461,7 @@ class QpController:
         self._relax_now = False
         self.solves = 0
         self.relaxations = 0
+        self.out_of_reach = 0
         self.fallbacks = 0
         self.min_distance: float | None = None
         self.active_constraints = 0
@@ -469,6 +487,8 @@ class QpController:
                 x,
                 self._H,
                 self._g,
+                x,
+                x,
             )
         _check(x, x, x, self._C, self._u, self._norm, self._viol, x)
         _shortfall(self._C, self._u, self._norm, x)
@@ -565,7 +585,8 @@ class QpController:
         self._budget = cfg.iteration_budget
         # unit rows (an equivalent problem, better conditioned); a row no joint can act on
         # (n^T J_c = 0) can demand nothing and is dropped
-        retreat = _unit_rows(
+        box = self.ik.box
+        reach = _unit_rows(
             C,
             u,
             self._inactive,
@@ -577,22 +598,29 @@ class QpController:
             self.nominal,
             H,
             self._g,
+            box.lo,
+            box.hi,
         )
-        box = self.ik.box
         solver = self._solver
         # the initial guess is set before update(): proxsuite drops the previous result when
         # it updates under NO_INITIAL_GUESS, and a warm start would then start from nothing
         warm = self._warm
         solver.settings.initial_guess = self._WARM if warm else self._COLD
         solver.update(H=H, g=self._g, C=C, u=u, l_box=box.lo, u_box=box.hi)
-        if self._run(out):
-            return ControlStatus.OK
-        infeasible = solver.results.info.status == _INFEASIBLE
-        # a failed warm start is retried cold, unless it found the retreat out of reach: then
-        # the relaxed problem answers either way (and a cold retry can take 50 iterations)
-        if warm and not (retreat and infeasible) and self._run(out):
-            return ControlStatus.OK
-        if retreat:
+        if reach == OUT_OF_REACH:
+            # a row's demand is beyond the whole box: the hard problem is infeasible, and
+            # finding that out by solving costs the solver its whole cap
+            self.out_of_reach += 1
+            self._warm = False
+        else:
+            if self._run(out):
+                return ControlStatus.OK
+            infeasible = solver.results.info.status == _INFEASIBLE
+            # a failed warm start is retried cold, unless it found the retreat out of reach:
+            # then the relaxed problem answers either way (a cold retry can take 50 iterations)
+            if warm and not (reach == RETREAT and infeasible) and self._run(out):
+                return ControlStatus.OK
+        if reach != NO_RETREAT:
             # the demanded retreat is out of reach (an obstacle faster than the arm can give
             # way within its joint box): come as close to it as half the box allows, else hold
             self.relaxations += 1

@@ -220,6 +220,7 @@ def test_inside_the_safety_distance_the_arm_moves_away(
     )
     expected = cfg.xi * (0.02 - cfg.d_safe) / (cfg.d_influence - cfg.d_safe)
     assert speed <= expected + 1e-6 and speed < 0.0
+    assert qp.solves == 1 and qp.relaxations == 0 and qp.out_of_reach == 0  # the hard problem
 
 
 def test_an_approaching_obstacle_pushes_the_arm_away(
@@ -371,6 +372,30 @@ def test_an_out_of_reach_retreat_comes_as_close_as_the_arm_allows(
     assert np.all(out >= 0.5 * box.lo - 1e-9) and np.all(out <= 0.5 * box.hi + 1e-9)
 
 
+def test_a_row_out_of_the_boxs_reach_skips_the_hard_problem(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
+    """At 5 m/s no joint velocity in the box meets the hand's row: the hard problem is provably
+    infeasible and is not solved, the relaxed one is the only solve; at 0.5 m/s the row is in
+    reach and the hard problem answers."""
+    p, _ = kin.tool_pose()
+    point = p + np.array([0.0, 0.0, -0.12])
+    q = np.array(kin.q)
+    out = np.zeros(7)
+    for speed, beyond in ((5.0, True), (0.5, False)):
+        qp = QpController(kin, limits, ik_config, PERIOD, QpConfig(rate_hold_s=0.0, headway=0.0))
+        cloud = ObstacleCloud(4)
+        cloud.set_points(point[None], np.array([[0.0, 0.0, speed]]))
+        assert qp.compute(kin, q, np.zeros(7), TaskRef(), cloud, out) is ControlStatus.OK
+        # the test itself: the least C_i x over the box against the bound, per unit row
+        C, u, box = qp._C, qp._u, qp.ik.box
+        best = np.minimum(C * box.lo, C * box.hi).sum(axis=1)
+        assert bool(np.any(best > u)) is beyond
+        assert qp.out_of_reach == int(beyond)
+        assert qp.relaxations == int(beyond) and qp.solves == 1
+        assert _approach_speed(kin, qp, point, out) < -0.3  # either way the hand gives way
+
+
 def _link_speed(
     kin: Kinematics, qp: QpController, link: str, point: FloatArray, out: FloatArray
 ) -> float:
@@ -384,9 +409,8 @@ def _link_speed(
 def test_a_relaxed_problem_in_consecutive_cycles_is_warm_started(
     kin: Kinematics, limits: JointLimits, ik_config: IkConfig
 ) -> None:
-    """While the demand stays out of reach, each cycle tries the hard problem first and then
-    solves the relaxed one warm from the last cycle's: fewer Newton steps than the cold first,
-    the same answer."""
+    """While the demand stays out of reach, each cycle solves the relaxed problem warm from the
+    last cycle's: fewer Newton steps than the cold first, the same answer."""
     qp = QpController(kin, limits, ik_config, PERIOD, QpConfig(rate_hold_s=0.0, headway=0.0))
     q = np.array(kin.q)
     p, _ = kin.tool_pose()
