@@ -344,14 +344,15 @@ DEFAULT_RINGS: tuple[RingSpec, ...] = (
 _H = math.pi / 2
 
 
-def _hand_unit(uid: int, sensors: tuple[SensorMount, ...]) -> UnitConfig:
+def _link_unit(uid: int, bus: str, link: str, sensors: tuple[SensorMount, ...]) -> UnitConfig:
+    """A unit whose sensor mounts are given in ``link``'s own frame."""
     return UnitConfig(
-        id=uid,
-        bus="skin1",
-        link="panda_hand",
-        mount=PoseMount(xyz=(0.0, 0.0, 0.0)),
-        sensors=sensors,
+        id=uid, bus=bus, link=link, mount=PoseMount(xyz=(0.0, 0.0, 0.0)), sensors=sensors
     )
+
+
+def _hand_unit(uid: int, sensors: tuple[SensorMount, ...]) -> UnitConfig:
+    return _link_unit(uid, "skin1", "panda_hand", sensors)
 
 
 #: 29 sensors on the hand (panda_hand frame: x across the palm, y along the finger travel, z
@@ -419,12 +420,11 @@ DEFAULT_UNITS: tuple[UnitConfig, ...] = (
         ),
     ),
     # on top of the wrist (link 6's +y is up in the ready pose): a 2 x 2 fan tilted +-24 deg
-    UnitConfig(
-        id=104,
-        bus="skin0",
-        link="panda_link6",
-        mount=PoseMount(xyz=(0.0, 0.0, 0.0)),
-        sensors=(
+    _link_unit(
+        104,
+        "skin0",
+        "panda_link6",
+        (
             SensorMount(xyz=(0.030, 0.0706, 0.0318), rpy=(0.0, 1.1479, _H)),
             SensorMount(xyz=(0.030, 0.0667, -0.030), rpy=(0.0, 1.9937, _H)),
             SensorMount(xyz=(0.090, 0.0816, 0.0367), rpy=(0.0, 1.1479, _H)),
@@ -448,12 +448,11 @@ DEFAULT_UNITS: tuple[UnitConfig, ...] = (
     ),
     # the front of the wrist (link 6's +x, above the hand), straight and tilted +-31 deg, its
     # side and its front-top edge
-    UnitConfig(
-        id=106,
-        bus="skin0",
-        link="panda_link6",
-        mount=PoseMount(xyz=(0.0, 0.0, 0.0)),
-        sensors=(
+    _link_unit(
+        106,
+        "skin0",
+        "panda_link6",
+        (
             SensorMount(xyz=(0.141, 0.007, 0.0), rpy=(0.0, _H, 0.0)),
             SensorMount(xyz=(0.132, 0.007, 0.029), rpy=(0.0, 1.0304, 0.0)),
             SensorMount(xyz=(0.132, 0.007, -0.029), rpy=(0.0, 2.1112, 0.0)),
@@ -471,12 +470,11 @@ DEFAULT_UNITS: tuple[UnitConfig, ...] = (
     ),
     # the forearm's elbow end, towards the elbow (link 5's -z) and out to both sides (placed
     # like the elbow's back, below)
-    UnitConfig(
-        id=109,
-        bus="skin1",
-        link="panda_link5",
-        mount=PoseMount(xyz=(0.0, 0.0, 0.0)),
-        sensors=(
+    _link_unit(
+        109,
+        "skin1",
+        "panda_link5",
+        (
             SensorMount(xyz=(-0.0171, 0.0881, -0.2000), rpy=(0.0, 3.0124, 2.2309)),
             SensorMount(xyz=(-0.0545, -0.0060, -0.1629), rpy=(0.0, 2.6718, -2.2189)),
             SensorMount(xyz=(0.0571, 0.0132, -0.0985), rpy=(0.0, 2.1834, -0.6019)),
@@ -485,24 +483,22 @@ DEFAULT_UNITS: tuple[UnitConfig, ...] = (
     # the elbow's faces between the rings: link 3's +y and +z, link 4's +z and -x, and the
     # back of the elbow's knuckle, diagonally out to both sides (placed by a greedy search over
     # mounts on the hulls for the coverage analysis' blind samples)
-    UnitConfig(
-        id=107,
-        bus="skin0",
-        link="panda_link3",
-        mount=PoseMount(xyz=(0.0, 0.0, 0.0)),
-        sensors=(
+    _link_unit(
+        107,
+        "skin0",
+        "panda_link3",
+        (
             SensorMount(xyz=(0.041, 0.101, -0.040), rpy=(0.0, _H, _H)),
             SensorMount(xyz=(0.041, 0.021, 0.046), rpy=(0.0, 0.0, 0.0)),
             SensorMount(xyz=(0.041, 0.094, 0.033), rpy=(0.0, _H / 2, _H)),
             SensorMount(xyz=(0.0249, 0.0659, 0.0289), rpy=(0.0, 1.1502, 2.7659)),
         ),
     ),
-    UnitConfig(
-        id=108,
-        bus="skin0",
-        link="panda_link4",
-        mount=PoseMount(xyz=(0.0, 0.0, 0.0)),
-        sensors=(
+    _link_unit(
+        108,
+        "skin0",
+        "panda_link4",
+        (
             SensorMount(xyz=(-0.038, 0.038, 0.103), rpy=(0.0, 0.0, 0.0)),
             SensorMount(xyz=(-0.130, 0.038, 0.024), rpy=(0.0, _H, math.pi)),
             SensorMount(xyz=(-0.087, 0.038, 0.073), rpy=(0.0, _H / 2, math.pi)),
