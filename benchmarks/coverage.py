@@ -25,6 +25,7 @@ from hal.skin_emulator import _cone_directions
 from skind.config import load_config
 from skind.control.body import BodyModel
 from skind.kinematics import Kinematics, resolve_urdf
+from skind.localization import Localizer
 from skind.skin_layout import resolve_layout
 
 #: arm poses (rad): ready, two reaching goals, left and right, low and folded back
@@ -61,6 +62,7 @@ def main() -> None:
     lay = resolve_layout(cfg.skin)
     kin = Kinematics(r.urdf, r.joints, r.tool.link, r.tool.xyz, r.tool.rpy)
     body = BodyModel(kin, r.body)
+    loc = Localizer(lay, kin)
     world = SimWorld(resolve_urdf(r.urdf), r.joints, list(r.q_home), kinematic=True)
     c = world.client
     R = args.radius
@@ -78,20 +80,9 @@ def main() -> None:
         world.set_joints(list(q))
         kin.update(np.asarray(q))
         body.update(kin)
-        origin = np.zeros((n, 3))
-        beam = np.zeros((n, 3))
-        for s in range(n):
-            st = pb.getLinkState(
-                world.robot,
-                world.link_index[lay.sensor_link[s]],
-                computeForwardKinematics=1,
-                physicsClientId=c,
-            )
-            rot = np.array(pb.getMatrixFromQuaternion(st[5])).reshape(3, 3)
-            origin[s] = rot @ lay.sensor_mount[s, :3, 3] + st[4]
-            beam[s] = rot @ lay.sensor_mount[s, :3, :3] @ lay.sensor_axis[s]
-        cone = _cone_directions(beam, half, rays - 1).reshape(-1, 3)
-        start = np.repeat(origin, rays, axis=0)
+        loc.update_poses(kin)  # every sensor's origin and beam (m, base frame) at q
+        cone = _cone_directions(loc.beams, half, rays - 1).reshape(-1, 3)
+        start = np.repeat(loc.origins, rays, axis=0)
         stop = (start + cone * np.repeat(lay.max_range, rays)[:, None]).tolist()
         start_l = start.tolist()
         ctr, ax, hl, rad = body.center, body.axis, body.half_length, body.radius
@@ -107,8 +98,7 @@ def main() -> None:
                         p = base + d * (rad[k] + gap + R)
                         if p[2] - R < FLOOR:
                             continue
-                        z = np.clip(((p - ctr) * ax).sum(1), -hl, hl)
-                        dist = np.linalg.norm(p - (ctr + z[:, None] * ax), axis=1) - rad - R
+                        dist = body.distances(p[None])[:, 0] - R
                         if dist.min() < gap - 0.03 or int(np.argmin(dist)) != k:
                             continue
                         pb.resetBasePositionAndOrientation(

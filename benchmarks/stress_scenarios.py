@@ -39,13 +39,6 @@ FIXED_CLEARANCE = 0.08  # from capsules 0 and 1 along the whole path (m)
 START_CLEARANCE = 0.10  # from every capsule at t = 0 (m)
 
 
-def _capsule_distance(body: BodyModel, k: int, p: np.ndarray, radius: float) -> np.ndarray:
-    """Distance (m) between spheres at ``p`` (m, 3) and capsule ``k``'s surface."""
-    z = np.clip((p - body.center[k]) @ body.axis[k], -body.half_length[k], body.half_length[k])
-    foot = body.center[k] + z[:, None] * body.axis[k]
-    return np.asarray(np.linalg.norm(p - foot, axis=1) - body.radius[k] - radius)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", type=Path)
@@ -93,13 +86,9 @@ def main() -> None:
         )
         if line[:, 2].min() - radius < FLOOR:
             continue
-        if any(_capsule_distance(body, c, line, radius).min() < FIXED_CLEARANCE for c in (0, 1)):
+        if (body.distances(line)[:2] - radius).min() < FIXED_CLEARANCE:
             continue
-        start = path[0][1][None]
-        if (
-            min(_capsule_distance(body, c, start, radius)[0] for c in range(body.n))
-            < START_CLEARANCE
-        ):
+        if (body.distances(path[0][1][None]) - radius).min() < START_CLEARANCE:
             continue
         ee, _ = kin.tool_pose()
         goal = ee if rng.uniform() < 0.5 else ee + rng.uniform(-0.15, 0.15, 3)

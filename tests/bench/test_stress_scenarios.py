@@ -45,10 +45,6 @@ def test_stress_scenarios_are_seeded_valid_and_within_bounds(tmp_path: Path) -> 
         for t in np.linspace(0.0, sc.duration, 200):
             p = np.asarray(ob.position_at(float(t)))
             assert p[2] - ob.radius >= 0.03 - 1e-9  # above the floor
-            for k in (0, 1):  # 8 cm from the base and the column, which cannot give way
-                z = np.clip(
-                    (p - body.center[k]) @ body.axis[k], -body.half_length[k], body.half_length[k]
-                )
-                foot = body.center[k] + z * body.axis[k]
-                gap = np.linalg.norm(p - foot) - body.radius[k] - ob.radius
-                assert gap >= 0.08 - 2e-3, f"{path.name} t={t:.2f}: {gap:.3f} m from capsule {k}"
+            # 8 cm from the base and the column (capsules 0, 1), which cannot give way
+            gap = body.distances(p[None])[:2, 0] - ob.radius
+            assert gap.min() >= 0.08 - 2e-3, f"{path.name} t={t:.2f}: {gap} m from capsules 0, 1"
