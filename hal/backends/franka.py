@@ -83,8 +83,11 @@ from hal.interface import (
 
 #: libfranka's TCP command port (FCI).
 COMMAND_PORT = 1337
-#: timeout (s) of the plain TCP probe made before a reconnection attempt.
+#: timeout (s) of the plain TCP probe made before a background reconnection attempt.
 PROBE_TIMEOUT = 0.25
+#: timeout (s) of the probe an explicit ``recover`` makes: longer than Linux's first SYN
+#: retransmission (1 s), so one SYN dropped by a full accept queue does not fail the request.
+RECOVER_PROBE_TIMEOUT = 1.5
 #: a command below this (rad/s) counts as rest for ``deactivate``.
 REST_VELOCITY = 1e-6
 #: an acceleration estimate below this (rad/s²) counts as rest for ``deactivate`` (stopping
@@ -153,6 +156,10 @@ def _shutdown_sockets(inodes: set[int]) -> int:
 
 #: how long (s) a restored link must answer TCP before the background reconnection uses it
 LINK_SETTLE_S = 2.0
+#: interval (s) between the probes of a restored link while it settles. The robot's accept
+#: queue is short (franky-sim: backlog 1, one connection served at a time): probing on every
+#: call (1 kHz in the daemon's fault cycle) would fill it and make other connections time out.
+LINK_RECHECK_S = 0.5
 
 
 def _tcp_probe(ip: str, port: int, timeout: float) -> str | None:
@@ -281,6 +288,7 @@ class FrankaArm(ArmBackend):
         self.udp_timeouts = 0
         self.control_errors = 0
         self.reconnect_attempts = 0
+        self.link_probes = 0
         self.reconnects = 0
         self.recoveries = 0
         self.last_reconnect_error: str | None = None
@@ -448,7 +456,7 @@ class FrankaArm(ArmBackend):
             if self._ctl is not None:
                 return "franka: a motion is active; deactivate before recovering"
             if not self._connected:
-                reason = self._try_reconnect(time.monotonic())
+                reason = self._try_reconnect(time.monotonic(), RECOVER_PROBE_TIMEOUT)
                 if reason is not None:
                     return reason
             robot = self._robot
@@ -485,9 +493,10 @@ class FrankaArm(ArmBackend):
         """Background reconnection with backoff; call it from time to time while in fault.
 
         Cheap when the link is up or the next attempt is not due. A due attempt first probes
-        ``ip:1337`` with a plain TCP connect (at most 0.25 s, without holding the GIL); only if
-        something answers does it create the libfranka connection (which holds the GIL). A
-        restored link leaves the backend in an ERROR fault: motion needs ``recover``.
+        ``ip:1337`` with a plain TCP connect (at most 0.25 s, without holding the GIL); only
+        once the port has answered for ``LINK_SETTLE_S`` (probed every ``LINK_RECHECK_S``)
+        does it create the libfranka connection (which holds the GIL). A restored link leaves
+        the backend in an ERROR fault: motion needs ``recover``.
 
         Args:
             now: current time on ``time.monotonic``'s clock (s); None reads it.
@@ -507,7 +516,7 @@ class FrankaArm(ArmBackend):
         # A server that has just started may accept TCP before it serves libfranka (and a
         # libfranka connection to such a server blocks, holding the GIL): connect only once
         # the port has answered for LINK_SETTLE_S.
-        probe = _tcp_probe(self._ip4 or self.ip, COMMAND_PORT, PROBE_TIMEOUT)
+        probe = self._probe(PROBE_TIMEOUT)
         if probe is not None:
             self.reconnect_attempts += 1
             self.last_reconnect_error = probe
@@ -518,11 +527,12 @@ class FrankaArm(ArmBackend):
         if self._link_seen is None:
             self._link_seen = now
         if now - self._link_seen < LINK_SETTLE_S:
+            self._next_attempt = now + LINK_RECHECK_S
             return False
         if not self._lock.acquire(blocking=False):
             return False  # recover() or another call is working on the link
         try:
-            return self._connected or self._try_reconnect(now) is None
+            return self._connected or self._try_reconnect(now, PROBE_TIMEOUT) is None
         finally:
             self._lock.release()
 
@@ -563,6 +573,7 @@ class FrankaArm(ArmBackend):
             "udp_timeouts": self.udp_timeouts,
             "control_errors": self.control_errors,
             "reconnect_attempts": self.reconnect_attempts,
+            "link_probes": self.link_probes,
             "reconnects": self.reconnects,
             "last_reconnect_error": self.last_reconnect_error,
             "next_reconnect_in": (
@@ -585,11 +596,22 @@ class FrankaArm(ArmBackend):
         self._backoff = self.reconnect_backoff
         self._rebase_time = self.packets > 0
 
-    def _try_reconnect(self, now: float) -> str | None:
-        """One reconnection attempt (caller holds lock); None on success, else why."""
+    def _probe(self, timeout: float) -> str | None:
+        """Plain TCP probe of the robot's command port (counted); None if it answers."""
+        self.link_probes += 1
+        return _tcp_probe(self._ip4 or self.ip, COMMAND_PORT, timeout)
+
+    def _try_reconnect(self, now: float, probe_timeout: float) -> str | None:
+        """One reconnection attempt (caller holds lock); None on success, else why.
+
+        Args:
+            now: current time on ``time.monotonic``'s clock (s), for the backoff.
+            probe_timeout: timeout (s) of the TCP probe made before libfranka connects.
+
+        """
         self.reconnect_attempts += 1
         self._drop_robot(sever=True)
-        reason = _tcp_probe(self._ip4 or self.ip, COMMAND_PORT, PROBE_TIMEOUT)
+        reason = self._probe(probe_timeout)
         if reason is None:
             try:
                 self._connect()

@@ -16,7 +16,7 @@ pytest.importorskip("pylibfranka")
 pytest.importorskip("franky_sim")
 ruckig = pytest.importorskip("ruckig")
 
-from hal.backends.franka import LINK_SETTLE_S, FrankaArm  # noqa: E402
+from hal.backends.franka import LINK_RECHECK_S, LINK_SETTLE_S, FrankaArm  # noqa: E402
 from hal.errors import HardwareInitError  # noqa: E402
 from hal.interface import HalStatus, JointState, Lifecycle, RobotSpec  # noqa: E402
 from tests.franka_sim import (  # noqa: E402
@@ -316,11 +316,21 @@ def test_killed_sim_is_a_fault_then_restart_and_recover(sim: FrankySim, arm: Fra
         arm.activate()
 
     sim.restart()
-    # the restored link must answer for LINK_SETTLE_S before the background reconnection uses it
-    assert arm.poll_reconnect(t + 100.0) is False
-    assert arm.poll_reconnect(t + 100.0 + LINK_SETTLE_S / 2) is False
-    time.sleep(1.0)  # franky-sim serves one connection at a time: let it drop the probes
-    ok = arm.poll_reconnect(t + 100.0 + LINK_SETTLE_S + 0.1)
+    # the restored link must answer for LINK_SETTLE_S before the background reconnection uses
+    # it, and is probed every LINK_RECHECK_S meanwhile, not on every call. Called at about
+    # 1 kHz as the daemon's fault cycle does (a clock running at wall-clock speed from t + 100):
+    probes = arm.diagnostics()["link_probes"]
+    assert isinstance(probes, int)
+    t0 = time.monotonic()
+    elapsed, ok = 0.0, False
+    while not ok and elapsed < LINK_SETTLE_S + 1.0:
+        time.sleep(1e-3)
+        elapsed = time.monotonic() - t0
+        ok = arm.poll_reconnect(t + 100.0 + elapsed)
+    assert elapsed >= LINK_SETTLE_S
+    n = arm.diagnostics()["link_probes"]
+    assert isinstance(n, int)
+    assert n - probes <= elapsed / LINK_RECHECK_S + 2
     assert ok is True, arm.diagnostics()["last_reconnect_error"]
     assert arm.diagnostics()["fault"] == "error"  # link back, motion still needs recover
     assert arm.read(st) is HalStatus.ERROR and st.robot_mode == "Idle"
