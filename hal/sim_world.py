@@ -766,6 +766,25 @@ class SimWorld:
                     best = p[8]
         return float(best)
 
+    def floor_clearance(self, max_distance: float = 1.0) -> float:
+        """Smallest distance (m) between the floor and the robot's links that can reach it.
+
+        The links of :attr:`floor_pairs_off` (the base standing on the floor, links that never
+        come near it) are left out. Negative or zero means contact; ``max_distance`` when
+        nothing is closer; ``inf`` without a floor.
+        """
+        if self.floor_body is None:
+            return math.inf
+        best = max_distance
+        off = self.floor_pairs_off
+        pts = pb.getClosestPoints(
+            self.robot, self.floor_body, max_distance, physicsClientId=self.client
+        )
+        for p in pts:
+            if p[8] < best and p[3] not in off:
+                best = p[8]
+        return float(best)
+
     def close(self) -> None:
         """Disconnect from pybullet; safe to call twice."""
         if not self._closed:

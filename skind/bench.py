@@ -127,9 +127,60 @@ class ClearanceMonitor:
             self.collisions += 1
 
 
+class FloorMonitor:
+    """Ground truth of the robot's contacts with the floor (not a scenario obstacle).
+
+    Queried like :class:`ClearanceMonitor` but against a static plane: cycle ``k`` is skipped
+    when ``c(e) - sum_j r_j |q_j(k) - q_j(e)| > CLEARANCE_TOL`` for the last queried cycle ``e``,
+    so no cycle with contact is ever skipped.
+
+    Attributes:
+        contacts: sampled cycles with floor clearance <= 0.
+        best: smallest floor clearance queried (m; ``CLEARANCE_CAP`` if never closer).
+        queries: cycles in which it was queried.
+    """
+
+    def __init__(self, world: Any) -> None:
+        self.world = world
+        ids, r = world.motion_bound()
+        self._ids: list[int] = list(ids)
+        self._r: list[float] = [float(x) for x in r]
+        self._q: list[float] = []
+        self._c = 0.0
+        self.contacts = 0
+        self.best = CLEARANCE_CAP
+        #: cycles in which the clearance was queried
+        self.queries = 0
+
+    def sample(self) -> None:
+        """One cycle: query the floor clearance unless the bound proves it stayed clear."""
+        w = self.world
+        q = w.joint_positions(self._ids)
+        if self._q:
+            lb = self._c
+            for r, a, b in zip(self._r, q, self._q, strict=True):
+                lb -= r * abs(a - b)
+            if lb > CLEARANCE_TOL:
+                return
+        c = float(w.floor_clearance(CLEARANCE_CAP))
+        self.queries += 1
+        self._c, self._q = c, q
+        self.best = min(self.best, c)
+        if c <= 0.0:
+            self.contacts += 1
+
+
+#: BenchResult fields that are not in the spec's JSON objects (progress line only)
+EXTRA_FIELDS = ("floor_contacts",)
+
+
 @dataclass
 class BenchResult:
-    """One scenario's outcome: exactly the fields of the spec's JSON objects."""
+    """One scenario's outcome: the fields of the spec's JSON objects, then :data:`EXTRA_FIELDS`.
+
+    ``floor_contacts`` (cycles in which the robot touched the floor, which is not a scenario
+    obstacle) is printed on the progress line, not written to the JSON.
+    """
 
     name: str
     controller: str
@@ -144,6 +195,14 @@ class BenchResult:
     deadline_misses: int
     cycle_us_p50: float
     cycle_us_p99: float
+    floor_contacts: int = 0
+
+    def spec_fields(self) -> dict[str, Any]:
+        """The spec's JSON object of this result."""
+        d = asdict(self)
+        for k in EXTRA_FIELDS:
+            d.pop(k)
+        return d
 
 
 def scenario_config(base: SkindConfig, controller: str) -> SkindConfig:
@@ -211,6 +270,7 @@ def _run(
     ts = np.zeros(n)
     moving = [i for i, ob in enumerate(sc.obstacle) if ob.moves]
     truth = ClearanceMonitor(world, n, moving) if bodies else None
+    floor = FloorMonitor(world) if world.floor_body is not None else None
     compute = np.zeros(n)
     tool = np.zeros((n, 3))
     stats = daemon.stats
@@ -233,6 +293,8 @@ def _run(
         ts[k] = daemon.t - t0
         if truth is not None:
             truth.sample(k)
+        if floor is not None:
+            floor.sample()
         tool[k] = daemon.c.kin.tool_pose()[0]
     err = np.linalg.norm(tool - np.array(sc.goal.position), axis=1)
     within = err <= sc.goal.tolerance
@@ -256,6 +318,7 @@ def _run(
         deadline_misses=misses,
         cycle_us_p50=float(p50),
         cycle_us_p99=float(p99),
+        floor_contacts=floor.contacts if floor is not None else 0,
     )
     if plot_dir is not None:
         _plot(
@@ -324,7 +387,8 @@ def format_line(r: BenchResult, wall_s: float, sim_s: float) -> str:
         f"coll={r.collisions:<4d} v/a/j={r.max_velocity_ratio:.2f}/"
         f"{r.max_acceleration_ratio:.2f}/{r.max_jerk_ratio:.2f} "
         f"cycle p50/p99={r.cycle_us_p50:.0f}/{r.cycle_us_p99:.0f}us "
-        f"misses={r.deadline_misses} speed={sim_s / max(wall_s, 1e-9):.1f}x"
+        f"misses={r.deadline_misses} floor={r.floor_contacts} "
+        f"speed={sim_s / max(wall_s, 1e-9):.1f}x"
     )
 
 
@@ -381,5 +445,5 @@ def run_bench(
     )
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
-        json_out.write_text(json.dumps([asdict(r) for r in results], indent=2))
+        json_out.write_text(json.dumps([r.spec_fields() for r in results], indent=2))
     return results

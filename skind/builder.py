@@ -118,10 +118,11 @@ def build_components(cfg: SkindConfig, recorder: Any = None) -> Components:
     lim = r.limits
     limiter = Limiter(lim.dq_max, lim.ddq_max, lim.dddq_max, cfg.loop.period)
     cc = cfg.controller
-    body = BodyModel(kin, r.body)
     links = [f.name for f in kin.model.frames]
     layout = resolve_layout(cfg.skin, links=links)
     cloud = ObstacleCloud(capacity=max(512, layout.n_sensors))
+    # room for the whole cloud plus the qp's floor points (one per capsule)
+    body = BodyModel(kin, r.body, capacity=cloud.capacity + len(r.body.capsules))
     # the capsule self filter, run inside the localizer's compiled cycle; a sensor ignores the
     # capsules of its own link that contain it (skind.self_filter)
     self_filter = layout_self_filter(body, r.body, layout)

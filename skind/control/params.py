@@ -83,6 +83,14 @@ class QpConfig(Model):
     d_influence: PositiveFloat = 0.30
     #: safety distance d_s (m, capsule surface to obstacle point) the damper never lets d cross.
     d_safe: PositiveFloat = 0.05
+    #: keep every movable capsule above the floor or table plane the arm stands on
+    #: (skind.control.floor); false: no floor (an arm mounted on a wall or a ceiling).
+    floor: bool = True
+    #: height (m, base frame) of that plane.
+    floor_z: float = 0.0
+    #: clearance (m) each movable capsule keeps from that plane: smaller than d_safe, since the
+    #: plane is known, not a noisy reading.
+    floor_clearance: PositiveFloat = 0.01
     #: headway (s): an obstacle approaching at v m/s is kept d_safe + headway * v away (the
     #: damper's equilibrium distance grows with the approach speed).
     headway: float = Field(default=0.06, ge=0.0, le=0.5)
@@ -92,6 +100,9 @@ class QpConfig(Model):
     #: approach rates slower than this (m/s) are not held (range noise: 2 mm over a 20 ms
     #: reading period is 0.14 m/s before smoothing).
     rate_floor: float = Field(default=0.3, ge=0.0)
+    #: the same once a capsule is more than 1 cm inside d_safe: an obstacle that keeps closing
+    #: in there (a 0.28 m/s sphere chasing the hand gives estimates of 0-0.26 m/s) is held.
+    rate_floor_close: float = Field(default=0.1, ge=0.0)
     #: damper gain xi (m/s): allowed approach speed is xi (d - d_s) / (d_i - d_s).
     xi: PositiveFloat = 1.0
     #: smoothing length L (m) of the soft-minimum distance of a capsule to the cloud; the soft
@@ -119,6 +130,10 @@ class QpConfig(Model):
         if not self.d_safe < self.d_influence:
             raise ValueError(
                 f"d_safe {self.d_safe} m must be below d_influence {self.d_influence} m"
+            )
+        if not self.floor_clearance <= self.d_safe:
+            raise ValueError(
+                f"floor_clearance {self.floor_clearance} m must not exceed d_safe {self.d_safe} m"
             )
         return self
 

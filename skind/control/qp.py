@@ -9,7 +9,9 @@ Formulation (variables ``x = qdot``, 7)::
 with ``g = xi / (d_i - d_s)``. ``r <= 0`` is the obstacle's approach rate ``n^T v_o``: this
 cycle's estimate or, when that drops out (a new or remembered point has no velocity yet; the
 obstacle has not stopped), the held one: ``r_held`` latches approaches faster than
-``rate_floor`` (range noise stays below it) and decays with ``rate_hold_s``. Receding estimates
+``rate_floor`` (range noise stays below it; ``rate_floor_close`` once a capsule is more than
+``CLOSE_BAND`` inside ``d_s``, where an obstacle that keeps coming is winning and noise taken for
+an approach errs on the safe side) and decays with ``rate_hold_s``. Receding estimates
 never loosen a row. The headway term keeps an obstacle approaching at v m/s about
 ``d_s + headway * v`` away: the faster it comes, the earlier the arm gives way.
 
@@ -33,6 +35,14 @@ nearest point alone it does not jump when another point becomes the nearest, whi
 the command chatter when the arm slides along a sampled surface. Below ``d_s`` the row demands
 moving away. Rows of capsules beyond ``d_i`` stay in the QP as zero rows with an infinite bound,
 so its size never changes (built once, warm-started).
+
+Floor: the plane ``floor_z`` (the table the arm stands on) is not perceived (the localizer drops
+floor readings) but known; :class:`~skind.control.floor.FloorPoints` adds it to the cloud as one
+static point under each movable capsule within ``d_influence`` of it (as the point measures),
+``d_safe - floor_clearance`` below the plane, so the same dampers keep every capsule
+``floor_clearance`` above it. (Points only for capsules within 11 cm of the floor, tried to save
+proximity work, let a fast dodge (1 m/s down) overshoot into it: the damper must act as early
+as for any obstacle.) ``min_distance`` stays the distance to perceived points.
 
 Numerics: the solved problem uses unit rows (each row and its bound divided by the row's norm,
 an equivalent problem); a row no joint can act on is dropped. The solver is warm-started from
@@ -67,6 +77,7 @@ from proxsuite import proxqp
 from skind.config import IkConfig, JointLimits
 from skind.control.base import ControlStatus
 from skind.control.body import BodyModel, SoftProximity
+from skind.control.floor import FloorPoints
 from skind.control.ik import IkController
 from skind.control.params import BodyConfig, JointBoxConfig, QpConfig
 from skind.control.task import TaskRef
@@ -80,6 +91,8 @@ BoolArray = NDArray[np.bool_]
 _SOLVED = proxqp.QPSolverOutput.PROXQP_SOLVED
 _INFEASIBLE = proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE
 
+#: depth (m) inside d_safe from which approaches faster than ``rate_floor_close`` are held
+CLOSE_BAND = 0.01
 #: approach speed (m/s per unit row) a relaxed (holding) row still allows, so that
 #: ``qdot = 0`` is strictly feasible.
 RELAX_FLOOR = 1e-4
@@ -111,6 +124,7 @@ def _dampers(
     held: FloatArray,
     decay: float,
     rate_floor: float,
+    rate_floor_close: float,
     headway_gain: float,
     eff: FloatArray,
     inactive: BoolArray,
@@ -121,7 +135,8 @@ def _dampers(
     """The damper rows ``C``, bounds ``u`` and the nominal command's violations ``viol``.
 
     The approach rate of capsule i (m/s, <= 0) is ``eff[i] = min(rate[i], held[i], 0)``:
-    ``held`` latches approaches faster than ``rate_floor`` and decays by ``decay`` per cycle,
+    ``held`` latches approaches faster than ``rate_floor`` (``rate_floor_close`` once the
+    capsule is more than ``CLOSE_BAND`` inside ``d_safe``) and decays by ``decay`` per cycle,
     so a rate that drops out (a new or remembered point has no velocity estimate) is not lost
     at once; receding estimates never loosen a row. The bound is
     ``u = gain (d - d_s) + eff + headway_gain * held``: obstacles approaching faster than the
@@ -138,7 +153,9 @@ def _dampers(
         inactive[i] = off
         r = rate[i]
         h = held[i] * decay
-        if r < -rate_floor and r < h:
+        # more than CLOSE_BAND inside d_s the obstacle is winning: slower approaches are held
+        floor = rate_floor if distance[i] >= d_safe - CLOSE_BAND else rate_floor_close
+        if r < -floor and r < h:
             h = r
         if off:
             h = 0.0
@@ -414,6 +431,21 @@ class QpController:
         self.ik = IkController(limits, ik, period, box=box)
         self.body = body if isinstance(body, BodyModel) else BodyModel(kin, body)
         nv = self.body.nv
+        #: the floor plane's control points (None: no floor configured)
+        self.floor = (
+            None
+            if not cfg.floor
+            else FloorPoints(
+                self.body,
+                kin,
+                cfg.floor_z,
+                cfg.floor_clearance,
+                cfg.d_safe - cfg.floor_clearance,
+                cfg.d_influence,
+                self.body.capacity - self.body.n,
+            )
+        )
+        self._near = np.zeros(self.body.n)
         #: damper rows: one per capsule (those of fixed capsules stay inactive)
         self.n_in = self.body.n
         self._gain = cfg.xi / (cfg.d_influence - cfg.d_safe)
@@ -536,6 +568,7 @@ class QpController:
             self._held,
             self._rate_decay,
             cfg.rate_floor,
+            cfg.rate_floor_close,
             self._headway_gain,
             self._eff,
             self._inactive,
@@ -559,25 +592,38 @@ class QpController:
         if self.ik.compute(kin, q, dq, task, cloud, nominal) is not ControlStatus.OK:
             return self._stop(out, SolverError("nominal IK failed", "non-finite task twist"))
         self.active_constraints = 0
+        body, cfg = self.body, self.config
+        perceived = cloud
+        if self.floor is not None:
+            body.update(kin)
+            cloud = self.floor.apply(perceived)
         N = cloud.n
         if N == 0:
             self.min_distance = None
             self._held[:] = 0.0  # no points, no obstacle to remember a speed of
             out[:] = nominal
             return ControlStatus.OK
-        body, cfg = self.body, self.config
-        body.update(kin)
+        body.update(kin)  # a no-op if done above
         # velocities all zero give rate 0, as None would
         soft = body.soft_closest(
             cloud.points[:N], cfg.smoothing, cloud.velocities[:N], cfg.d_influence
         )
         n_active, dmin, worst = self._rows(soft, nominal)
         self.active_constraints = n_active
+        if cloud is not perceived:  # the telemetry's distance is to perceived points only
+            dmin = self._perceived_min(perceived)
         self.min_distance = dmin if dmin < np.inf else None
         if n_active == 0 or not worst > 0.0:
             out[:] = nominal
             return ControlStatus.OK
         return self._solve(out)
+
+    def _perceived_min(self, perceived: ObstacleCloud) -> float:
+        """Smallest distance (m) of a movable capsule to a perceived point; inf if none."""
+        if perceived.n == 0:
+            return math.inf
+        near = self.body.nearest(perceived.points[: perceived.n], self._near)
+        return float(np.min(near[self.body.movable]))
 
     def _solve(self, out: FloatArray) -> ControlStatus:
         """Solve the QP (rows and bounds already in ``_C``, ``_u``); write ``out``."""

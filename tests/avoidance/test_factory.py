@@ -9,6 +9,7 @@ from skind.config import IkConfig, JointLimits
 from skind.control.base import ControlStatus
 from skind.control.body import BodyModel
 from skind.control.factory import CONTROLLER_KINDS, make_controller
+from skind.control.params import QpConfig
 from skind.control.task import TaskRef
 from skind.kinematics import Kinematics
 from skind.types import ObstacleCloud
@@ -20,7 +21,9 @@ def test_every_kind_follows_the_contract(
     kind: str, kin: Kinematics, limits: JointLimits, ik_config: IkConfig
 ) -> None:
     body = BodyModel(kin)
-    ctrl = make_controller(kind, kin, limits, ik_config, PERIOD, body=body)
+    # qp without its floor points: the contract is about the cloud (test_floor.py has the floor)
+    qp = QpConfig(floor=False)
+    ctrl = make_controller(kind, kin, limits, ik_config, PERIOD, qp=qp, body=body)
     assert ctrl.name == kind and ctrl.fallbacks == 0
     p, _ = kin.tool_pose()
     cloud = ObstacleCloud(200)

@@ -278,7 +278,7 @@ def test_ik_compute_is_solve_then_box(
 
 def test_qp_rows_match_numpy(kin: Kinematics, limits: JointLimits, ik_config: IkConfig) -> None:
     """The damper rows, bounds and cost the QP is built from, against numpy."""
-    cfg = QpConfig()
+    cfg = QpConfig(floor=False)  # the cloud's rows only (random poses come near the floor)
     qp = QpController(kin, limits, ik_config, PERIOD, cfg)
     body = qp.body
     rng = np.random.default_rng(47)

@@ -10,7 +10,7 @@ from skind.control.base import ControlStatus
 from skind.control.body import BodyModel
 from skind.control.ik import IkController
 from skind.control.params import JointBoxConfig, QpConfig
-from skind.control.qp import RELAX_FLOOR, QpController
+from skind.control.qp import CLOSE_BAND, RELAX_FLOOR, QpController
 from skind.control.task import TaskRef
 from skind.errors import ConfigError
 from skind.kinematics import Kinematics
@@ -60,7 +60,10 @@ def damper_rows(
     gain = cfg.xi / (cfg.d_influence - cfg.d_safe)
     # first cycle: the held rate is the latched estimate (approaches faster than the floor)
     rate = np.minimum(soft.rate, 0.0)
-    held = np.where(soft.rate < -cfg.rate_floor, soft.rate, 0.0)
+    close = soft.distance < cfg.d_safe - CLOSE_BAND
+    held = np.where(
+        soft.rate < -np.where(close, cfg.rate_floor_close, cfg.rate_floor), soft.rate, 0.0
+    )
     rhs = gain * (soft.distance - cfg.d_safe) + rate + gain * cfg.headway * held
     keep = body.movable & (soft.distance < cfg.d_influence)
     keep &= np.linalg.norm(rows, axis=1) >= 1e-6  # no joint can act on it: the QP drops it
@@ -70,7 +73,8 @@ def damper_rows(
 def test_without_obstacles_qp_equals_none(
     kin: Kinematics, limits: JointLimits, ik_config: IkConfig
 ) -> None:
-    qp = QpController(kin, limits, ik_config, PERIOD)
+    # no floor either (random poses bring links near it; the floor has its own tests)
+    qp = QpController(kin, limits, ik_config, PERIOD, QpConfig(floor=False))
     ik = IkController(limits, ik_config, PERIOD)
     rng = np.random.default_rng(20)
     a, b = np.zeros(7), np.zeros(7)
@@ -157,7 +161,8 @@ def test_random_inputs_never_nan_and_respect_every_bound(
     degenerate clouds and may take hundreds of Newton steps: the per-cycle budget is lifted
     here so that the math, not the budget, is tested (the budget has its own test).
     """
-    cfg = QpConfig(rate_hold_s=0.0, iteration_budget=100_000)
+    # the cloud's rows only: no floor points (random poses bring links near the floor)
+    cfg = QpConfig(rate_hold_s=0.0, iteration_budget=100_000, floor=False)
     qp = QpController(kin, limits, ik_config, PERIOD, cfg)
     rng = np.random.default_rng(21)
     cloud = ObstacleCloud(256)
@@ -350,6 +355,32 @@ def test_the_approach_rate_is_held_over_gaps_in_the_estimate(
                 qp.compute(kin, q, np.zeros(7), TaskRef(), cloud, out)
             assert _approach_speed(kin, qp, point, out) >= -1e-4  # 16 cm: no retreat needed
     assert retreat[0.0] >= -1e-4  # at once: a still point at 16 cm demands no retreat
+
+
+def test_slower_approaches_are_held_once_deep_inside_the_safety_distance(
+    kin: Kinematics, limits: JointLimits, ik_config: IkConfig
+) -> None:
+    """A point approaching at 0.2 m/s (between rate_floor_close and rate_floor): its rate is
+    held only when the capsule is more than CLOSE_BAND inside d_safe."""
+    cfg = QpConfig()
+    assert cfg.rate_floor_close < 0.2 < cfg.rate_floor
+    q = np.array(kin.q)
+    held = {}
+    for depth in (0.0, 0.025):  # the point's distance is d_safe - depth
+        qp = QpController(kin, limits, ik_config, PERIOD, cfg)
+        body = qp.body
+        body.update(kin)
+        k = body.links.index("panda_hand")
+        down = np.array([0.0, 0.0, -1.0])
+        # below the hand's capsule (its axis is horizontal in the ready pose), moving up
+        point = body.center[k] + (body.radius[k] + cfg.d_safe - depth) * down
+        cloud = ObstacleCloud(4)
+        cloud.set_points(point[None], -0.2 * down[None])
+        out = np.zeros(7)
+        qp.compute(kin, q, np.zeros(7), TaskRef(), cloud, out)
+        held[depth] = float(qp._held[k])
+    assert held[0.0] == 0.0
+    assert held[0.025] == pytest.approx(-0.2, abs=0.02)
 
 
 def test_an_out_of_reach_retreat_comes_as_close_as_the_arm_allows(

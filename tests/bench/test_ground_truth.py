@@ -65,3 +65,29 @@ def test_skipping_schedule_measures_what_every_cycle_queries_would(
     assert skipped.mean() > 0.4
     near = truth < bench.EXACT_BELOW
     assert queried[near & (truth <= truth.min() + 0.01)].all()
+
+
+def test_floor_monitor_counts_every_cycle_with_floor_contact() -> None:
+    """The shoulder driven forward until the arm lies on the floor, then lifted off it."""
+    from hal.sim_world import SimWorld
+    from skind.kinematics import resolve_urdf
+
+    r = load_config().robot
+    world = SimWorld(resolve_urdf(r.urdf), r.joints, list(r.q_home))
+    try:
+        mon = bench.FloorMonitor(world)
+        every = []
+        for k in range(3000):
+            down = k < 1500
+            cmd = [0.0, 1.2 if down else -1.2, 0.0, 0.6 if down else -0.6, 0.0, 0.0, 0.0]
+            world.command_velocity(cmd, [87.0] * 7)
+            world.step()
+            mon.sample()
+            every.append(world.floor_clearance(bench.CLEARANCE_CAP))
+        truth = np.array(every)
+        assert (truth <= 0.0).sum() > 50  # it did lie on the floor
+        assert mon.contacts == (truth <= 0.0).sum()
+        assert mon.best == pytest.approx(truth.min(), abs=1e-9)
+        assert mon.queries < 3000 / 2  # the bound lets the cycles far from the floor go
+    finally:
+        world.close()

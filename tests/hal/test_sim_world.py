@@ -67,6 +67,24 @@ def test_floor_contacts_off_only_for_links_that_cannot_reach_it() -> None:
             w.close()
 
 
+def test_floor_clearance_leaves_out_the_base_and_finds_a_wrist_on_the_floor() -> None:
+    low = [0.461, 1.42, 0.268, -1.24, 2.266, 0.153, 1.053]  # link 6 into the floor
+    world = SimWorld(resolve_urdf(URDF), JOINTS, Q0.tolist())
+    bare = SimWorld(resolve_urdf(URDF), JOINTS, Q0.tolist(), floor=False)
+    try:
+        # the ready pose: the base stands on the floor, the lowest other link is well above
+        assert world.floor_clearance() > 0.1
+        world.set_joints(low)
+        assert world.floor_clearance() <= 0.0
+        names = {i: pb.getJointInfo(world.robot, i)[12].decode() for i in range(9)}
+        pts = pb.getClosestPoints(world.robot, world.floor_body, 0.0)
+        assert "panda_link6" in {names.get(p[3]) for p in pts}
+        assert bare.floor_clearance() == np.inf
+    finally:
+        world.close()
+        bare.close()
+
+
 def test_motion_bound_holds_for_every_point_of_the_geometry(world: SimWorld) -> None:
     """No corner of any link's AABB (fixed in the link frame, so it bounds the geometry) moves
     farther than sum_j r_j |dq_j| between random configurations (fingers included)."""
