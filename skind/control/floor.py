@@ -42,6 +42,7 @@ def _with_floor(
     reach: float,
     src_pts: FloatArray,
     src_vel: FloatArray,
+    src_ids: IntArray,
     n_src: int,
     pts: FloatArray,
     vel: FloatArray,
@@ -66,7 +67,7 @@ def _with_floor(
         for c in range(3):
             pts[k, c] = src_pts[k, c]
             vel[k, c] = src_vel[k, c]
-        ids[k] = 0
+        ids[k] = src_ids[k]
     k = n_src
     for i in range(center.shape[0]):
         if movable[i] == 0:
@@ -82,7 +83,7 @@ def _with_floor(
         vel[k, 0] = 0.0
         vel[k, 1] = 0.0
         vel[k, 2] = 0.0
-        ids[k] = -1
+        ids[k] = FLOOR_ID
         k += 1
     return k
 
@@ -133,8 +134,8 @@ class FloorPoints:
 
     Attributes:
         guarded: (n,) the capsules that get floor points.
-        cloud: the augmented cloud of the last :meth:`apply` that added points (``sensor_ids``
-            are 0 for perceived rows and :data:`FLOOR_ID` for floor rows).
+        cloud: the augmented cloud of the last :meth:`apply` that added points (the
+            perceived rows with their sensor ids, then the floor rows, :data:`FLOOR_ID`).
         added: floor points added by the last :meth:`apply`.
 
     """
@@ -174,6 +175,7 @@ class FloorPoints:
             self.reach,
             perceived.points,
             perceived.velocities,
+            perceived.sensor_ids,
             perceived.n,
             self.cloud.points,
             self.cloud.velocities,

@@ -154,8 +154,8 @@ def _dampers(
         r = rate[i]
         h = held[i] * decay
         # more than CLOSE_BAND inside d_s the obstacle is winning: slower approaches are held
-        floor = rate_floor if distance[i] >= d_safe - CLOSE_BAND else rate_floor_close
-        if r < -floor and r < h:
+        latch = rate_floor if distance[i] >= d_safe - CLOSE_BAND else rate_floor_close
+        if r < -latch and r < h:
             h = r
         if off:
             h = 0.0

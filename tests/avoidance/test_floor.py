@@ -37,6 +37,7 @@ def test_one_point_under_each_movable_capsule_near_the_floor(
     np.testing.assert_array_equal(floor.guarded, [False] * 3 + [True] * (body.n - 3))
     perceived = ObstacleCloud(64)
     perceived.set_points(np.array([[0.5, 0.0, 0.5], [0.4, 0.2, 0.3]]), np.ones((2, 3)))
+    perceived.sensor_ids[:2] = (7, 9)
     rng = np.random.default_rng(3)
     seen_low = deep = 0
     for _ in range(200):
@@ -53,6 +54,7 @@ def test_one_point_under_each_movable_capsule_near_the_floor(
         assert out is floor.cloud and floor.added == near.sum() and out.n == 2 + near.sum()
         np.testing.assert_array_equal(out.points[:2], perceived.points[:2])
         np.testing.assert_array_equal(out.velocities[:2], perceived.velocities[:2])
+        np.testing.assert_array_equal(out.sensor_ids[:2], [7, 9])
         extra = out.points[2 : out.n]
         assert (out.sensor_ids[2 : out.n] == FLOOR_ID).all()
         np.testing.assert_array_equal(out.velocities[2 : out.n], 0.0)  # static
