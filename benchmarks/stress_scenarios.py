@@ -64,21 +64,21 @@ def main() -> None:
     made = 0
     while made < args.count:
         if args.family == "body":
-            text = body_scenario(rng, kin, body, args.seed, made + 1)
+            made_one = body_scenario(rng, kin, body, args.seed, made + 1)
         else:
-            text = reach_scenario(rng, kin, body, lim, args.seed, made + 1)
-        if text is None:
+            made_one = reach_scenario(rng, kin, body, lim, args.seed, made + 1)
+        if made_one is None:
             continue
         made += 1
-        name = text.split('"', 2)[1]
+        name, text = made_one
         (args.out / f"{name}.toml").write_text(text)
     print(f"{made} scenarios in {args.out}")
 
 
 def body_scenario(
     rng: np.random.Generator, kin: Kinematics, body: BodyModel, seed: int, n: int
-) -> str | None:
-    """One sphere that crosses or approaches a capsule (TOML text), None if out of bounds."""
+) -> tuple[str, str] | None:
+    """One sphere that crosses or approaches a capsule (name, TOML text); None if out of bounds."""
     q0 = np.array(START_POSES[rng.integers(len(START_POSES))])
     kin.update(q0)
     body.update(kin)
@@ -110,7 +110,7 @@ def body_scenario(
     goal = ee if rng.uniform() < 0.5 else ee + rng.uniform(-0.15, 0.15, 3)
     goal[2] = max(goal[2], 0.15)
     name = f"stress{seed}-{n:03d}-{kind}-c{k}"
-    return _toml(name, duration, q0, n, goal, [_sphere(radius, path)])
+    return name, _toml(name, duration, q0, n, goal, [_sphere(radius, path)])
 
 
 def reach_scenario(
@@ -120,8 +120,8 @@ def reach_scenario(
     lim: tuple[Any, Any],
     seed: int,
     n: int,
-) -> str | None:
-    """A goal 20-45 cm away past one obstacle near the way (TOML text), None if out of bounds."""
+) -> tuple[str, str] | None:
+    """A goal 20-45 cm away past one obstacle near the way (name, TOML text); None if not."""
     q0 = np.array(START_POSES[rng.integers(len(START_POSES))])
     kin.update(q0)
     ee0 = kin.tool_pose()[0].copy()
@@ -143,7 +143,9 @@ def reach_scenario(
         t_cross = rng.uniform(0.5, 2.5)
         p0, p1 = mid - side * speed * t_cross, mid + side * 0.5
         path = [(0.0, p0), (t_cross + 0.5 / speed, p1)]
-        if not _sphere_path_ok(body, path, radius, kin=kin, q0=q0):
+        kin.update(q0)  # the IK moved it
+        body.update(kin)
+        if not _sphere_path_ok(body, path, radius):
             return None
         kin.update(qg)
         body.update(kin)
@@ -179,7 +181,7 @@ def reach_scenario(
                 return None
         duration = 8.0
     name = f"reach{seed}-{n:03d}-{kind}"
-    return _toml(name, duration, q0, n, goal, [obstacle])
+    return name, _toml(name, duration, q0, n, goal, [obstacle])
 
 
 def _ik(
@@ -226,13 +228,8 @@ def _sphere_path_ok(
     body: BodyModel,
     path: list[tuple[float, Any]],
     radius: float,
-    kin: Kinematics | None = None,
-    q0: Any = None,
 ) -> bool:
-    """Floor, column and start bounds of a sphere's path (the body at the start pose)."""
-    if kin is not None:
-        kin.update(q0)
-        body.update(kin)
+    """Floor, column and start bounds of a sphere's path (``body`` at the start pose)."""
     line = np.array(
         [
             a + s * (b - a)

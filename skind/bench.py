@@ -105,9 +105,7 @@ class ClearanceMonitor:
         w = self.world
         q = w.joint_positions(self._ids)
         if self._q and not self.every_cycle:
-            lb = self._c
-            for r, a, b in zip(self._r, q, self._q, strict=True):
-                lb -= r * abs(a - b)
+            lb = self._c - _robot_motion(self._r, q, self._q)
             moved = 0.0
             for ob, p in zip(self._moving, self._p, strict=True):
                 d = ob.position - p
@@ -125,6 +123,11 @@ class ClearanceMonitor:
         self.queried[k] = True
         if c <= 0.0:
             self.collisions += 1
+
+
+def _robot_motion(r: list[float], q: list[float], q_prev: list[float]) -> float:
+    """Bound (m) on how far any point of the robot moved from ``q_prev`` to ``q``."""
+    return sum(rj * abs(a - b) for rj, a, b in zip(r, q, q_prev, strict=True))
 
 
 class FloorMonitor:
@@ -156,12 +159,8 @@ class FloorMonitor:
         """One cycle: query the floor clearance unless the bound proves it stayed clear."""
         w = self.world
         q = w.joint_positions(self._ids)
-        if self._q:
-            lb = self._c
-            for r, a, b in zip(self._r, q, self._q, strict=True):
-                lb -= r * abs(a - b)
-            if lb > CLEARANCE_TOL:
-                return
+        if self._q and self._c - _robot_motion(self._r, q, self._q) > CLEARANCE_TOL:
+            return
         c = float(w.floor_clearance(CLEARANCE_CAP))
         self.queries += 1
         self._c, self._q = c, q
