@@ -23,11 +23,11 @@ from numpy.typing import NDArray
 
 from skind.config import IkConfig, RobotConfig
 from skind.control.base import Controller
-from skind.control.body import BodyModel
 from skind.control.factory import make_controller
 from skind.control.qp import QpController
 from skind.control.task import TaskRef
-from skind.kinematics import Kinematics
+from skind.model.body import BodyModel
+from skind.model.kinematics import Kinematics
 from skind.types import FloatArray, ObstacleCloud
 
 PERIOD = 0.001

@@ -20,13 +20,13 @@ import math
 import numpy as np
 import pybullet as pb
 
-from hal.sim_world import SimWorld
-from hal.skin_emulator import _cone_directions
+from hal.sim.emulator import _cone_directions
+from hal.sim.world import SimWorld
 from skind.config import load_config
-from skind.control.body import BodyModel
-from skind.kinematics import Kinematics, resolve_urdf
-from skind.localization import Localizer
-from skind.skin_layout import resolve_layout
+from skind.model.body import BodyModel
+from skind.model.kinematics import Kinematics, resolve_urdf
+from skind.perception.layout import resolve_layout
+from skind.perception.localizer import Localizer
 
 #: arm poses (rad): ready, two reaching goals, left and right, low and folded back
 POSES = {

@@ -11,8 +11,8 @@ is timed separately with ``perf_counter``:
 * ``localize``: :meth:`Localizer.update` alone: place the new readings (about 8 of 162 per
   cycle, reported as "placed"), states of all sensors, cloud fill. ``--self-filter`` adds the
   daemon's self filter (``BodyModel.points_inside`` with the configured margin, called from
-  Python as skind.builder wires it), evaluated on the newly placed points only;
-  ``--capsule-filter`` the same test as a :class:`~skind.localization.CapsuleSelfFilter`,
+  Python as skind.runtime.builder wires it), evaluated on the newly placed points only;
+  ``--capsule-filter`` the same test as a :class:`~skind.perception.localizer.CapsuleSelfFilter`,
   evaluated inside the localizer's compiled kernel. ``--memory S`` turns the obstacle memory
   on. ``--daemon`` is the daemon's configuration: ``--self-filter`` and the configured memory.
 * ``perception``: ``poll`` + ``localize``: the skin's share of the control cycle.
@@ -23,7 +23,8 @@ is timed separately with ``perf_counter``:
   and no controller (with a self filter, ``kin.update`` includes the body model's update, as
   in the daemon's cycle).
 
-As in the daemon's loop thread (skind.rt with the default RealtimeConfig), the GC is frozen and
+As in the daemon's loop thread (skind.runtime.rt with the default RealtimeConfig), the GC is frozen
+and
 disabled during the timed cycles (``--gc`` keeps it on) and Python's thread switch interval is
 0.1 ms (it matters with ``--recorder``, whose notifier threads write the logs).
 """
@@ -39,14 +40,14 @@ import uuid
 
 import numpy as np
 
-from hal.sim_world import SimWorld
-from hal.skin_emulator import SkinEmulator, open_emulator_buses
+from hal.sim.emulator import SkinEmulator, open_emulator_buses
+from hal.sim.world import SimWorld
 from skind.config import PANDA_Q_READY, load_config
-from skind.control.body import BodyModel
-from skind.kinematics import Kinematics, resolve_urdf
-from skind.localization import CapsuleSelfFilter, SelfFilter, SkinPerception
-from skind.recording import Recorder
-from skind.skin_layout import SkinConfig, emulated_units, resolve_layout, source_buses
+from skind.model.body import BodyModel
+from skind.model.kinematics import Kinematics, resolve_urdf
+from skind.perception.layout import SkinConfig, emulated_units, resolve_layout, source_buses
+from skind.perception.localizer import CapsuleSelfFilter, SelfFilter, SkinPerception
+from skind.tools.recording import Recorder
 from skind.types import ObstacleCloud
 
 URDF = "pybullet_data:franka_panda/panda.urdf"

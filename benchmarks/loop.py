@@ -17,10 +17,10 @@ import time
 
 import numpy as np
 
+from skind.api.goals import Goal
 from skind.config import SkindConfig, load_config
-from skind.daemon import Daemon
-from skind.goals import Goal
-from skind.rt import apply_realtime
+from skind.runtime.daemon import Daemon
+from skind.runtime.rt import apply_realtime
 
 GOALS = ((0.45, 0.25, 0.40), (0.40, -0.25, 0.30), (0.55, 0.0, 0.55), (0.30, 0.0, 0.49))
 

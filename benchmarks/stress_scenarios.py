@@ -33,8 +33,8 @@ from typing import Any
 import numpy as np
 
 from skind.config import load_config
-from skind.control.body import BodyModel
-from skind.kinematics import Kinematics
+from skind.model.body import BodyModel
+from skind.model.kinematics import Kinematics
 
 START_POSES = (
     (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785),

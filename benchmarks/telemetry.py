@@ -34,9 +34,9 @@ from typing import Any
 
 import numpy as np
 
+from skind.api.goals import Goal
+from skind.api.server import ZenohInterface, state_payload
 from skind.config import IkConfig, RealtimeConfig, Workspace, ZenohConfig
-from skind.goals import Goal
-from skind.zenoh_api import ZenohInterface, state_payload
 
 Q = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
 ZERO7 = (0.0,) * 7
@@ -94,7 +94,7 @@ def paced_calls(rate: float, seconds: float, call: Any) -> list[int]:
 
 def subscriber(endpoint: str) -> int:
     """Child process: count state samples with seq >= 0 until stdin closes; print the count."""
-    from skind.zenoh_client import open_client_session
+    from skind.api.client import open_client_session
 
     count = 0
     lock = threading.Lock()

@@ -14,7 +14,7 @@ import pybullet as pb
 
 from hal.errors import HardwareInitError
 from hal.interface import ArmBackend, ClockKind, FloatArray, HalStatus, JointState, RobotSpec
-from hal.sim_world import SimWorld
+from hal.sim.world import SimWorld
 
 
 class PybulletArm(ArmBackend):

@@ -1,6 +1,6 @@
 """The ``replay`` backend: plays a recorded session back so the daemon loop runs on it in lockstep.
 
-A session (written by ``skind record``, see :mod:`skind.recording`) holds the joint states
+A session (written by ``skind record``, see :mod:`skind.tools.recording`) holds the joint states
 ``(t, q, dq)`` of every cycle and each skin bus's CAN frames. The backend is a SIM clock: the
 loop never sleeps, and time is the recording's.
 

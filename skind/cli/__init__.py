@@ -16,10 +16,10 @@ from skind.errors import SkindError
 
 #: modules that register subcommands, in help order.
 COMMAND_MODULES = (
-    "skind.cli.daemon_cmds",
-    "skind.cli.client_cmds",
-    "skind.cli.skin_cmds",
-    "skind.cli.bench_cmds",
+    "skind.cli.daemon",
+    "skind.cli.client",
+    "skind.cli.skin",
+    "skind.cli.bench",
 )
 
 

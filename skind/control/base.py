@@ -8,10 +8,10 @@ from typing import Protocol
 import numpy as np
 
 from skind.config import JointLimits
+from skind.config.control import JointBoxConfig
 from skind.control.kernels import box_saturate, box_update
-from skind.control.params import JointBoxConfig
 from skind.control.task import TaskRef
-from skind.kinematics import Kinematics
+from skind.model.kinematics import Kinematics
 from skind.types import FloatArray, ObstacleCloud
 
 

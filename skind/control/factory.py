@@ -3,11 +3,7 @@
 from __future__ import annotations
 
 from skind.config import IkConfig, JointLimits
-from skind.control.base import Controller, ControlStatus, JointVelocityBox
-from skind.control.body import BodyModel, Proximity
-from skind.control.flacco import FlaccoController, flacco_magnitude
-from skind.control.ik import IkController
-from skind.control.params import (
+from skind.config.control import (
     PANDA_CAPSULES,
     BodyConfig,
     CapsuleConfig,
@@ -15,9 +11,13 @@ from skind.control.params import (
     JointBoxConfig,
     QpConfig,
 )
+from skind.control.base import Controller, ControlStatus, JointVelocityBox
+from skind.control.flacco import FlaccoController, flacco_magnitude
+from skind.control.ik import IkController
 from skind.control.qp import QpController
 from skind.control.task import TaskRef
-from skind.kinematics import Kinematics
+from skind.model.body import BodyModel, Proximity
+from skind.model.kinematics import Kinematics
 
 __all__ = [
     "CONTROLLER_KINDS",

@@ -30,17 +30,17 @@ import math
 
 import numpy as np
 
+from hal.jit import kernel
 from skind.config import IkConfig, JointLimits
+from skind.config.control import BodyConfig, FlaccoConfig, JointBoxConfig
 from skind.control.base import ControlStatus
-from skind.control.body import BodyModel, Proximity
 from skind.control.ik import IkController
 from skind.control.kernels import NOT_FINITE, SINGULAR, SOLVE_FAILED, flacco_command, flacco_start
 from skind.control.kernels import SNS_TOLERANCE as SNS_TOLERANCE
 from skind.control.kernels import sns as _sns
-from skind.control.params import BodyConfig, FlaccoConfig, JointBoxConfig
 from skind.control.task import TaskRef
-from skind.jit import kernel
-from skind.kinematics import Kinematics
+from skind.model.body import BodyModel, Proximity
+from skind.model.kinematics import Kinematics
 from skind.types import FloatArray, IntArray, ObstacleCloud
 
 

@@ -22,9 +22,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from skind.control.body import BodyModel
-from skind.jit import kernel
-from skind.kinematics import Kinematics
+from hal.jit import kernel
+from skind.model.body import BodyModel
+from skind.model.kinematics import Kinematics
 from skind.types import FloatArray, IntArray, ObstacleCloud
 
 #: sensor id of a floor point in :attr:`FloorPoints.cloud` (no sensor saw it).

@@ -17,13 +17,13 @@ from __future__ import annotations
 import numpy as np
 
 from skind.config import IkConfig, JointLimits
+from skind.config.control import JointBoxConfig
 from skind.control.base import ControlStatus, JointVelocityBox
-from skind.control.body import BodyModel
 from skind.control.kernels import LAMBDA_FLOOR as LAMBDA_FLOOR
 from skind.control.kernels import ik_command, solve_damped
-from skind.control.params import JointBoxConfig
 from skind.control.task import TaskRef
-from skind.kinematics import Kinematics
+from skind.model.body import BodyModel
+from skind.model.kinematics import Kinematics
 from skind.types import FloatArray, ObstacleCloud
 
 

@@ -1,4 +1,4 @@
-"""The control kernels that call one another (numba, see :mod:`skind.jit`).
+"""The control kernels that call one another (numba, see :mod:`hal.jit`).
 
 numba's on-disk cache of a kernel is invalidated when the kernel's own source file changes, not
 when a kernel it calls from another file does; so every kernel that calls another lives here,
@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from skind.jit import kernel
+from hal.jit import kernel
 from skind.types import FloatArray
 
 #: damping floor: keeps ``J J^T + lambda I`` invertible at an exact singularity when lambda0 = 0,

@@ -26,7 +26,7 @@ damper it is the unique optimum and is returned without a solve (so with no obst
 ``none`` exactly).
 
 Dampers: one row per movable capsule, on its soft-minimum distance ``d`` to the whole cloud
-(:class:`~skind.control.body.SoftProximity`, smoothing length ``smoothing``): ``n^T J_c`` is the
+(:class:`~skind.model.body.SoftProximity`, smoothing length ``smoothing``): ``n^T J_c`` is the
 softmax-weighted sum of the rows ``n_o^T J_{c_o}`` of the points (unit normal toward the point,
 point Jacobian at the segment's closest point ``c_o``), which is ``-dd/dq``, and ``n^T v_o`` the
 weighted obstacle velocity (zero when not estimated). The soft minimum is never above the true
@@ -74,16 +74,16 @@ import numpy as np
 from numpy.typing import NDArray
 from proxsuite import proxqp
 
+from hal.jit import kernel
 from skind.config import IkConfig, JointLimits
+from skind.config.control import BodyConfig, JointBoxConfig, QpConfig
 from skind.control.base import ControlStatus
-from skind.control.body import BodyModel, SoftProximity
 from skind.control.floor import FloorPoints
 from skind.control.ik import IkController
-from skind.control.params import BodyConfig, JointBoxConfig, QpConfig
 from skind.control.task import TaskRef
 from skind.errors import ConfigError, SolverError
-from skind.jit import kernel
-from skind.kinematics import Kinematics
+from skind.model.body import BodyModel, SoftProximity
+from skind.model.kinematics import Kinematics
 from skind.types import FloatArray, ObstacleCloud
 
 BoolArray = NDArray[np.bool_]

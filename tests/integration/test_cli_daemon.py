@@ -11,8 +11,7 @@ from pathlib import Path
 import pytest
 
 from tests.integration.conftest import free_port, wait_for_port
-
-ROOT = Path(__file__).resolve().parents[2]
+from tests.support import ROOT
 
 
 def _env() -> dict[str, str]:

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from skind.daemon import Daemon
+from skind.api.client import open_client_session, send_goal, send_stop, wait_for_state
 from skind.errors import GoalError
-from skind.zenoh_client import open_client_session, send_goal, send_stop, wait_for_state
+from skind.runtime.daemon import Daemon
 from tests.integration.conftest import config_with, wait_for_port
 
 

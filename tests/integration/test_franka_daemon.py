@@ -11,15 +11,15 @@ import pytest
 
 pytest.importorskip("pylibfranka")
 
-from skind.config import CONFIG_DIR, load_config
-from skind.daemon import Daemon
-from skind.errors import GoalError
-from skind.zenoh_client import (
+from skind.api.client import (
     open_client_session,
     send_goal,
     send_recover,
     wait_for_state,
 )
+from skind.config import CONFIG_DIR, load_config
+from skind.errors import GoalError
+from skind.runtime.daemon import Daemon
 from tests.franka_sim import FrankySim, franky_sim_available, franky_sim_server
 from tests.integration.conftest import config_with, wait_for_port
 

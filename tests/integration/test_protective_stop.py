@@ -7,9 +7,9 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from skind.daemon import Daemon, Mode
+from skind.api.goals import Goal
 from skind.errors import GoalError
-from skind.goals import Goal
+from skind.runtime.daemon import Daemon, Mode
 from tests.integration.conftest import config_with
 
 

@@ -9,10 +9,9 @@ import numpy as np
 import pytest
 
 from hal.interface import HalStatus
-from skind.daemon import Daemon, Mode
+from skind.runtime.daemon import Daemon, Mode
 from tests.integration.conftest import config_with
-
-DATA = Path(__file__).resolve().parents[1] / "data"
+from tests.support import DATA
 
 
 def replay_daemon(session: Path) -> tuple[Daemon, dict]:  # type: ignore[type-arg]

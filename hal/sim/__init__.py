@@ -1,0 +1,1 @@
+"""Simulation: the pybullet world, its sensing world and the emulated skin."""

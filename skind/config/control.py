@@ -1,0 +1,155 @@
+"""Configuration of the avoidance controllers and of the robot's body model.
+
+Frozen pydantic models on :class:`skind.config.base.Model` (unknown keys refused, no NaN).
+Lengths in metres, speeds in m/s or rad/s, capsule coordinates in their link's frame.
+"""
+
+from __future__ import annotations
+
+from pydantic import Field, model_validator
+
+from skind.config.base import Model, PositiveFloat, Vec3
+
+
+class CapsuleConfig(Model):
+    """One capsule of the body model: the segment ``a``-``b`` swept by a sphere of ``radius``.
+
+    Attributes:
+        link: URDF link (or frame) the capsule is fixed to.
+        a: first segment end (m), link frame.
+        b: second segment end (m), link frame.
+        radius: sphere radius (m); must contain the link's collision geometry.
+
+    """
+
+    link: str
+    a: Vec3
+    b: Vec3
+    radius: PositiveFloat
+
+
+def _capsule(link: str, a: Vec3, b: Vec3, radius: float) -> CapsuleConfig:
+    return CapsuleConfig(link=link, a=a, b=b, radius=radius)
+
+
+#: Capsules of the Franka Panda in pybullet_data's ``franka_panda/panda.urdf``. Each was fitted
+#: (minimum volume) to the vertices of the link's collision mesh, whose convex hull is what
+#: pybullet collides with; the radius is the fitted one plus 3 mm, rounded up to the mm. The
+#: fingers get their own capsule on the hand, covering every opening 0..0.04 m. ``panda_link0``
+#: is fixed (no avoidance rows) but keeps the self-filter from seeing the base as an obstacle.
+PANDA_CAPSULES: tuple[CapsuleConfig, ...] = (
+    _capsule("panda_link0", (-0.001, 0.000, 0.051), (-0.057, 0.000, 0.020), 0.109),
+    _capsule("panda_link1", (0.000, -0.054, 0.003), (0.000, 0.000, -0.140), 0.080),
+    _capsule("panda_link2", (0.000, -0.001, 0.053), (0.000, -0.140, 0.000), 0.081),
+    _capsule("panda_link3", (0.083, 0.043, 0.001), (-0.001, 0.000, -0.081), 0.073),
+    _capsule("panda_link4", (0.007, -0.007, 0.046), (-0.083, 0.084, 0.001), 0.073),
+    _capsule("panda_link5", (0.001, 0.011, -0.245), (0.000, 0.066, 0.015), 0.071),
+    _capsule("panda_link6", (0.084, 0.007, 0.001), (0.018, 0.015, 0.002), 0.079),
+    _capsule("panda_link7", (0.034, 0.034, 0.077), (-0.005, -0.005, 0.074), 0.053),
+    _capsule("panda_hand", (-0.001, -0.074, 0.022), (0.000, 0.060, 0.031), 0.053),
+    _capsule("panda_hand", (0.000, -0.059, 0.084), (0.000, 0.059, 0.084), 0.032),
+)
+
+
+class BodyConfig(Model):
+    """The robot body as capsules (control geometry for avoidance and the self-filter)."""
+
+    capsules: tuple[CapsuleConfig, ...] = PANDA_CAPSULES
+    #: skin points within this distance (m) of a capsule's surface count as the robot itself
+    #: and are dropped (the capsules already contain the collision meshes; this covers noise).
+    self_filter_margin: float = Field(default=0.005, ge=0.0, le=0.05)
+
+    @model_validator(mode="after")
+    def _check(self) -> BodyConfig:
+        if not self.capsules:
+            raise ValueError("capsules: at least one capsule is needed")
+        return self
+
+
+class JointBoxConfig(Model):
+    """The joint-velocity box every controller respects (algorithms.md §2).
+
+    ``A`` in the position-limit term ``sqrt(2 A (q_max - q))`` is ``accel_fraction * ddq_max``:
+    the speed from which the joint can still stop at its limit with that deceleration.
+    """
+
+    accel_fraction: float = Field(default=0.5, gt=0.0, le=1.0)
+
+
+class QpConfig(Model):
+    """Controller ``qp``: velocity-damper QP around the ``none`` command (proxsuite)."""
+
+    #: influence distance d_i (m): a capsule whose soft distance is below it gets its damper row.
+    d_influence: PositiveFloat = 0.30
+    #: safety distance d_s (m, capsule surface to obstacle point) the damper never lets d cross.
+    d_safe: PositiveFloat = 0.05
+    #: keep every movable capsule above the floor or table plane the arm stands on
+    #: (skind.control.floor); false: no floor (an arm mounted on a wall or a ceiling).
+    floor: bool = True
+    #: height (m, base frame) of that plane.
+    floor_z: float = 0.0
+    #: clearance (m) each movable capsule keeps from that plane: smaller than d_safe, since the
+    #: plane is known, not a noisy reading.
+    floor_clearance: PositiveFloat = 0.01
+    #: headway (s): an obstacle approaching at v m/s is kept d_safe + headway * v away (the
+    #: damper's equilibrium distance grows with the approach speed).
+    headway: float = Field(default=0.06, ge=0.0, le=0.5)
+    #: hold time (s) of a capsule's obstacle approach rate when the estimate drops out (it
+    #: decays with this time constant); 0 uses each cycle's estimate alone.
+    rate_hold_s: float = Field(default=0.4, ge=0.0, le=2.0)
+    #: approach rates slower than this (m/s) are not held (range noise: 2 mm over a 20 ms
+    #: reading period is 0.14 m/s before smoothing).
+    rate_floor: float = Field(default=0.3, ge=0.0)
+    #: the same once a capsule is more than 1 cm inside d_safe: an obstacle that keeps closing
+    #: in there (a 0.28 m/s sphere chasing the hand gives estimates of 0-0.26 m/s) is held.
+    rate_floor_close: float = Field(default=0.1, ge=0.0)
+    #: damper gain xi (m/s): allowed approach speed is xi (d - d_s) / (d_i - d_s).
+    xi: PositiveFloat = 1.0
+    #: smoothing length L (m) of the soft-minimum distance of a capsule to the cloud; the soft
+    #: minimum lies at most L log(N) below the nearest point's distance.
+    smoothing: float = Field(default=0.003, gt=0.0, le=0.05)
+    #: weight of the end-effector task deviation ||J (qdot - qdot_nom)||^2.
+    task_weight: PositiveFloat = 1.0
+    #: weight of the joint deviation ||qdot - qdot_nom||^2 (regularisation, keeps H > 0).
+    regularization: PositiveFloat = 1e-2
+    #: proxsuite absolute tolerance (rad/s, m/s).
+    eps_abs: PositiveFloat = 1e-5
+    #: proxsuite outer-iteration cap per solve; reaching it counts as a failed solve.
+    max_iter: int = Field(default=20, ge=1)
+    #: proxsuite inner-iteration cap per outer iteration: a solve does at most
+    #: ``max_iter * max_iter_in`` Newton steps (5-10 us each).
+    max_iter_in: int = Field(default=5, ge=1)
+    #: Newton steps per cycle over all its solves (hard, relaxed, hold); when they are spent
+    #: the cycle takes what it has or stops. Bounds the solver's time per cycle.
+    iteration_budget: int = Field(default=100, ge=1)
+    #: accepted damper-row violation of a returned solution (m/s) before it counts as failed.
+    row_tolerance: PositiveFloat = 1e-4
+
+    @model_validator(mode="after")
+    def _check(self) -> QpConfig:
+        if not self.d_safe < self.d_influence:
+            raise ValueError(
+                f"d_safe {self.d_safe} m must be below d_influence {self.d_influence} m"
+            )
+        if not self.floor_clearance <= self.d_safe:
+            raise ValueError(
+                f"floor_clearance {self.floor_clearance} m must not exceed d_safe {self.d_safe} m"
+            )
+        return self
+
+
+class FlaccoConfig(Model):
+    """Controller ``flacco``: depth-space repulsion on the EE, joint bounds from the body."""
+
+    #: sigmoid shape factor alpha.
+    alpha: PositiveFloat = 6.0
+    #: distance rho (m) beyond which an obstacle is ignored (the sigmoid is clipped to 0).
+    rho: PositiveFloat = 0.4
+    #: repulsion speed scale V_max (m/s).
+    v_max: PositiveFloat = 0.21
+    #: links whose capsules form the end effector that gets the repulsive velocity.
+    ee_links: tuple[str, ...] = ("panda_hand",)
+    #: per-joint speed V_max,i of the body bounds as a fraction of the joint velocity limit.
+    joint_speed_fraction: float = Field(default=1.0, gt=0.0, le=1.0)
+    #: |(J_p^T n)_i| (m/rad) below which joint i counts as not moving the point.
+    sign_tolerance: PositiveFloat = 1e-6

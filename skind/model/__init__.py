@@ -1,0 +1,1 @@
+"""The robot model: kinematics (pinocchio) and the body's capsules."""

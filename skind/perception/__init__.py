@@ -1,0 +1,1 @@
+"""Skin perception: the layout, the localizer (readings to base-frame points), the self filter."""

@@ -1,0 +1,994 @@
+"""Skin readings to obstacle points in the base frame (algorithms.md §1, seed §3.2.3).
+
+For sensor i on link j, ``⁰T_Si = ⁰T_j(q) · ʲT_Si`` and a reading d gives the point
+``o_i = ⁰p_Si + d · ⁰R_Si ê`` with ê the sensor's beam axis (+z, the spec's "own z axis"; the
+seed's Gazebo code used +x, defect #3).
+
+**Incremental, measurement-time localization.** A reading describes where an obstacle was,
+in the world, when it was measured. The localizer therefore places a reading once, through
+the sensor's pose of the cycle in which the reading is first seen (normally the cycle that
+received it, ``t_rx == now``), stores that base-frame point and keeps it unchanged until the
+sensor's next reading. It does **not** re-project stored readings through the current pose
+each cycle: that would carry every old point along with the arm (a point measured 15 ms ago
+on a moving link would move with the link although the obstacle did not). Per cycle, only the
+sensors whose reading changed since the last update (about 8 of 162 in steady state, i.e. the
+2-3 PROX frames received) are placed, row by row, through their link's transform of that
+cycle. The whole cycle (change detection, placement, approach velocities, states, obstacle
+memory and the cloud) is one compiled kernel (:mod:`hal.jit`) over preallocated per-sensor
+tables, reading the link transforms in place from pinocchio's frame placements: at 162 rows,
+numpy's per-call cost (microseconds per call once the rest of the cycle has evicted it from the
+caches), not the arithmetic, was what cost. A Python self filter is called between the
+kernel's two halves, on the newly placed candidate points only.
+
+Each sensor is in one of three states (int8 codes):
+
+* ``POINT`` (1): a reading in ``[min_range, max_range]`` that is fresh: a point.
+* ``FREE`` (0): fresh, and no target within range (``0xFFFF``, or a distance past
+  ``max_range``): free space up to the sensor's maximum range.
+* ``UNKNOWN`` (-1): stale (older than ``stale_after``, or never received), faulted (``0xFFFE``)
+  or closer than ``min_range``. Unknown is never free.
+
+Points of ``POINT`` sensors go into the :class:`~skind.types.ObstacleCloud` unless they lie
+below the floor height or the injected self filter says they are on the robot; such a sensor
+stays ``POINT`` (its reading is valid), it just publishes nothing (``kept`` is False).
+
+**The self filter runs at measurement time only**, on the points placed in that cycle, with
+the kinematics of that cycle. A point that is outside the robot's body when it is measured is
+an external obstacle (or noise) at that time. If the arm later moves onto a stored point (it
+is then inside the current body), the arm has moved to where an obstacle was: that is contact
+(or imminent contact) with a real object, and the point must stay visible to the controller,
+never be silently filtered away. It is replaced by the sensor's next reading within one PROX
+period (20 ms) anyway, and dropped once it is stale. The floor filter is static and is also
+evaluated once per reading.
+
+A reading that arrives while the kinematics are not finite (NaN joints) has no
+measurement-time pose, hence no point: it is never published (not even once the joints are
+finite again, which would place it at a later pose); the sensor stays ``POINT`` (its reading
+is valid) and publishes again with its next reading.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, Final
+
+import numpy as np
+from numpy.lib.stride_tricks import as_strided
+from numpy.typing import NDArray
+
+from hal.jit import kernel
+from hal.skin import DIST_FAULT, SkinSource
+from skind.model.kinematics import Kinematics
+from skind.perception.layout import ResolvedLayout, make_skin_source
+from skind.types import ObstacleCloud
+
+if TYPE_CHECKING:
+    from skind.model.body import BodyModel
+
+__all__ = [
+    "FREE",
+    "POINT",
+    "UNKNOWN",
+    "CapsuleSelfFilter",
+    "Localizer",
+    "SelfFilter",
+    "SkinPerception",
+    "SphereSelfFilter",
+]
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+Int8Array = NDArray[np.int8]
+Int64Array = NDArray[np.int64]
+
+POINT: Final = 1
+FREE: Final = 0
+UNKNOWN: Final = -1
+
+#: up to this many new readings in one update are a stream (each differenced against the
+#: sensor's previous reading for the approach velocity); more (the first update, the end of a
+#: gap) are a batch, placed with zero velocity
+_SCALAR_MAX: Final = 24
+
+SelfFilter = Callable[[FloatArray], BoolArray]
+"""``f(points (m, 3) base frame) -> (m,) bool``: True for the points to drop (on the robot).
+
+``points`` is a view of a scratch buffer, valid during the call only."""
+
+
+#: approach speeds (m/s) outside (-VELOCITY_MAX, -VELOCITY_DEADBAND) are taken as 0: above the
+#: maximum the beam jumped to another object, under the deadband it is range noise
+VELOCITY_MAX: Final = 2.0
+VELOCITY_DEADBAND: Final = 0.03
+#: weight of the newest difference in the smoothed approach speed
+VELOCITY_ALPHA: Final = 0.5
+
+#: doubles per pinocchio SE3 in ``data.oMf``: a column-major 3x3 rotation, then the translation
+_SE3_DOUBLES: Final = 12
+
+# Columns of the per-sensor float table (one row per sensor; the public arrays are views).
+_F_ORIGIN: Final = 0  # 3: sensor origin, base frame, at the reading's placement
+_F_BEAM: Final = 3  # 3: beam direction (unit), base frame
+_F_POINT: Final = 6  # 3: origin + distance * beam
+_F_DIST: Final = 9  # the reading (m)
+_F_T: Final = 10  # receive time of the placed reading (s)
+_F_RAW: Final = 11  # code of the placed reading
+_F_VR: Final = 12  # smoothed approach speed along the beam (m/s)
+_F_VEL: Final = 13  # 3: approach velocity (m/s), base frame
+_F_MEM: Final = 16  # 3: last published point (obstacle memory)
+_F_MEM_T: Final = 19  # its receive time (s), -inf never
+_F_P_LINK: Final = 20  # 3: sensor origin in its link frame
+_F_A_LINK: Final = 23  # 3: beam in its link frame
+_NF: Final = 26
+# Columns of the per-sensor int8 table (0/1 in the flag columns, which are viewed as bool).
+_S_STATE: Final = 0  # POINT / FREE / UNKNOWN
+_S_UNKNOWN: Final = 1
+_S_KEPT: Final = 2  # in the cloud (fresh and publishable)
+_S_CODE: Final = 3  # the state the placed reading has while fresh, by its code alone
+_S_PUB: Final = 4  # publishable while fresh: a finite point above the floor, not on the robot
+_S_NOT_SELF: Final = 5  # the self filter kept the placed point
+_NS: Final = 6
+# Columns of the per-sensor int64 table.
+_I_FRAME: Final = 0  # pinocchio frame index of the sensor's link
+_I_MIN: Final = 1  # range limits in mm codes: POINT for min <= code <= max
+_I_MAX: Final = 2
+_I_CAND: Final = 3  # scratch: rows of the candidates of the last placement, in order
+_NI: Final = 4
+
+
+# -- the compiled kernels --------------------------------------------------------------------
+# Plain Python over preallocated arrays, compiled by numba (hal.jit); with NUMBA_DISABLE_JIT=1
+# they run as they are. Indices are never checked by numba: every array is sized in Localizer
+# and the inputs' lengths are checked here.
+
+
+@kernel
+def _place_rows(
+    raw: NDArray[np.uint16],
+    t_rx: FloatArray,
+    frames: FloatArray,
+    f: FloatArray,
+    s: Int8Array,
+    si: Int64Array,
+    cand_pts: FloatArray,
+    force: bool,
+    stream_max: int,
+    floor: float,
+    dt_max: float,
+    cap_c: FloatArray,
+    cap_u: FloatArray,
+    cap_h: FloatArray,
+    cap_r: FloatArray,
+    cap_margin: float,
+    cap_own: BoolArray,
+) -> tuple[int, int]:
+    """Place every new reading (every reading with ``force``) at the current link poses.
+
+    A row is new when its receive time or code differs from the placed one (a NaN time is
+    always new). Writes the row's pose, point, distance, code, publishable flag (before the
+    self filter) and approach velocity; the capsules ``cap_*`` (none: zero rows) are a self
+    filter evaluated here. Returns ``(rows placed, candidates)``: the candidates (placed,
+    publishable before a Python self filter) are listed in ``si[:, _I_CAND]`` with their
+    points in ``cand_pts``.
+    """
+    n = f.shape[0]
+    if raw.shape[0] != n or t_rx.shape[0] != n:
+        raise ValueError("raw_mm and t_rx must hold one entry per sensor")
+    m = 0
+    if force:
+        m = n
+    else:
+        for i in range(n):
+            if t_rx[i] != f[i, _F_T] or raw[i] != f[i, _F_RAW]:
+                m += 1
+    if m == 0:
+        return 0, 0
+    stream = m <= stream_max
+    nc = 0
+    for i in range(n):
+        if force:
+            c = int(f[i, _F_RAW])
+            t_new = f[i, _F_T]
+        else:
+            c = int(raw[i])
+            t_new = t_rx[i]
+            if t_new == f[i, _F_T] and c == f[i, _F_RAW]:
+                continue
+        k = si[i, _I_FRAME]
+        # R column-major, then the translation
+        r0 = frames[k, 0]
+        r3 = frames[k, 1]
+        r6 = frames[k, 2]
+        r1 = frames[k, 3]
+        r4 = frames[k, 4]
+        r7 = frames[k, 5]
+        r2 = frames[k, 6]
+        r5 = frames[k, 7]
+        r8 = frames[k, 8]
+        px = f[i, _F_P_LINK]
+        py = f[i, _F_P_LINK + 1]
+        pz = f[i, _F_P_LINK + 2]
+        ax = f[i, _F_A_LINK]
+        ay = f[i, _F_A_LINK + 1]
+        az = f[i, _F_A_LINK + 2]
+        ox = r0 * px + r1 * py + r2 * pz + frames[k, 9]
+        oy = r3 * px + r4 * py + r5 * pz + frames[k, 10]
+        oz = r6 * px + r7 * py + r8 * pz + frames[k, 11]
+        bx = r0 * ax + r1 * ay + r2 * az
+        by = r3 * ax + r4 * ay + r5 * az
+        bz = r6 * ax + r7 * ay + r8 * az
+        d = c * 0.001
+        qx = ox + d * bx
+        qy = oy + d * by
+        qz = oz + d * bz
+        lo = si[i, _I_MIN]
+        hi = si[i, _I_MAX]
+        if lo <= c <= hi:
+            code = POINT
+        elif c > hi and c != DIST_FAULT:
+            code = FREE
+        else:
+            code = UNKNOWN
+        ok = code == POINT and math.isfinite(qx + qy + qz) and qz >= floor
+        vr = 0.0
+        if stream:
+            dt = t_new - f[i, _F_T]
+            if ok and s[i, _S_PUB] != 0 and 0.0 < dt <= dt_max:
+                step = (
+                    (qx - f[i, _F_POINT]) * bx
+                    + (qy - f[i, _F_POINT + 1]) * by
+                    + (qz - f[i, _F_POINT + 2]) * bz
+                )
+                v = step / dt
+                if -VELOCITY_MAX < v < -VELOCITY_DEADBAND:
+                    vr = VELOCITY_ALPHA * v + (1.0 - VELOCITY_ALPHA) * f[i, _F_VR]
+            f[i, _F_VEL] = vr * bx
+            f[i, _F_VEL + 1] = vr * by
+            f[i, _F_VEL + 2] = vr * bz
+        else:  # a batch: no stream to difference
+            f[i, _F_VEL] = 0.0
+            f[i, _F_VEL + 1] = 0.0
+            f[i, _F_VEL + 2] = 0.0
+        f[i, _F_VR] = vr
+        f[i, _F_ORIGIN] = ox
+        f[i, _F_ORIGIN + 1] = oy
+        f[i, _F_ORIGIN + 2] = oz
+        f[i, _F_BEAM] = bx
+        f[i, _F_BEAM + 1] = by
+        f[i, _F_BEAM + 2] = bz
+        f[i, _F_POINT] = qx
+        f[i, _F_POINT + 1] = qy
+        f[i, _F_POINT + 2] = qz
+        f[i, _F_DIST] = d
+        f[i, _F_T] = t_new
+        f[i, _F_RAW] = c
+        s[i, _S_CODE] = code
+        s[i, _S_PUB] = 1 if ok else 0
+        s[i, _S_NOT_SELF] = 1
+        if ok:
+            si[nc, _I_CAND] = i
+            cand_pts[nc, 0] = qx
+            cand_pts[nc, 1] = qy
+            cand_pts[nc, 2] = qz
+            nc += 1
+    # the capsule self filter (BodyModel.points_inside with a margin) on the candidates
+    ncap = cap_h.shape[0]
+    if ncap:
+        nown = cap_own.shape[1]
+        for j in range(nc):
+            x = cand_pts[j, 0]
+            y = cand_pts[j, 1]
+            z = cand_pts[j, 2]
+            sensor = si[j, _I_CAND]
+            for k in range(ncap):
+                if k < nown and cap_own[sensor, k]:
+                    continue
+                ux = cap_u[k, 0]
+                uy = cap_u[k, 1]
+                uz = cap_u[k, 2]
+                dx = x - cap_c[k, 0]
+                dy = y - cap_c[k, 1]
+                dz = z - cap_c[k, 2]
+                h = cap_h[k]
+                zc = min(max(dx * ux + dy * uy + dz * uz, -h), h)
+                ex = dx - zc * ux
+                ey = dy - zc * uy
+                ez = dz - zc * uz
+                r = max(cap_r[k] + cap_margin, 0.0)
+                if ex * ex + ey * ey + ez * ez <= r * r:
+                    s[sensor, _S_PUB] = 0
+                    s[sensor, _S_NOT_SELF] = 0
+                    break
+    return m, nc
+
+
+@kernel
+def _apply_drops(drop: BoolArray, nc: int, s: Int8Array, si: Int64Array) -> None:
+    """Mark the candidates the self filter dropped (``drop[j]`` for candidate ``j``)."""
+    if drop.shape[0] != nc:
+        raise ValueError("the self filter must return one flag per point")
+    for j in range(nc):
+        if drop[j]:
+            i = si[j, _I_CAND]
+            s[i, _S_PUB] = 0
+            s[i, _S_NOT_SELF] = 0
+
+
+@kernel
+def _fill(
+    t_rx: FloatArray,
+    f: FloatArray,
+    s: Int8Array,
+    si: Int64Array,
+    nc: int,
+    now: float,
+    stale: float,
+    memory_s: float,
+    cloud_p: FloatArray,
+    cloud_v: FloatArray,
+    cloud_id: Int64Array,
+    capacity: int,
+) -> tuple[int, float, int, float]:
+    """Obstacle memory, states and the cloud; returns ``(cloud n, cloud t, unknown, nearest)``."""
+    n = f.shape[0]
+    cap = min(capacity, cloud_p.shape[0], cloud_v.shape[0], cloud_id.shape[0])
+    if memory_s > 0.0:
+        for j in range(nc):
+            i = si[j, _I_CAND]
+            if s[i, _S_PUB] != 0:
+                f[i, _F_MEM] = f[i, _F_POINT]
+                f[i, _F_MEM + 1] = f[i, _F_POINT + 1]
+                f[i, _F_MEM + 2] = f[i, _F_POINT + 2]
+                f[i, _F_MEM_T] = t_rx[i]
+    n_unknown = 0
+    nearest = math.inf
+    t = now
+    k = 0
+    for i in range(n):
+        fresh = now - t_rx[i] <= stale  # NaN is not fresh
+        state = s[i, _S_CODE] if fresh else UNKNOWN
+        s[i, _S_STATE] = state
+        if state == UNKNOWN:
+            s[i, _S_UNKNOWN] = 1
+            n_unknown += 1
+        else:
+            s[i, _S_UNKNOWN] = 0
+        if fresh and s[i, _S_PUB] != 0:
+            s[i, _S_KEPT] = 1
+            if f[i, _F_DIST] < nearest:
+                nearest = f[i, _F_DIST]
+            if k < cap:
+                cloud_p[k, 0] = f[i, _F_POINT]
+                cloud_p[k, 1] = f[i, _F_POINT + 1]
+                cloud_p[k, 2] = f[i, _F_POINT + 2]
+                cloud_v[k, 0] = f[i, _F_VEL]
+                cloud_v[k, 1] = f[i, _F_VEL + 1]
+                cloud_v[k, 2] = f[i, _F_VEL + 2]
+                cloud_id[k] = i
+                if k == 0 or t_rx[i] > t:
+                    t = t_rx[i]
+                k += 1
+        else:
+            s[i, _S_KEPT] = 0
+    if memory_s > 0.0:
+        since = now - memory_s
+        for i in range(n):
+            if k >= cap:
+                break
+            if f[i, _F_MEM_T] >= since and s[i, _S_KEPT] == 0:
+                cloud_p[k, 0] = f[i, _F_MEM]
+                cloud_p[k, 1] = f[i, _F_MEM + 1]
+                cloud_p[k, 2] = f[i, _F_MEM + 2]
+                cloud_v[k, 0] = 0.0
+                cloud_v[k, 1] = 0.0
+                cloud_v[k, 2] = 0.0
+                cloud_id[k] = i
+                k += 1
+    if k == 0:
+        nearest = math.inf
+    return k, t, n_unknown, nearest
+
+
+@kernel
+def _cycle(
+    raw: NDArray[np.uint16],
+    t_rx: FloatArray,
+    frames: FloatArray,
+    f: FloatArray,
+    s: Int8Array,
+    si: Int64Array,
+    cand_pts: FloatArray,
+    stream_max: int,
+    floor: float,
+    dt_max: float,
+    cap_c: FloatArray,
+    cap_u: FloatArray,
+    cap_h: FloatArray,
+    cap_r: FloatArray,
+    cap_margin: float,
+    cap_own: BoolArray,
+    py_filter: bool,
+    now: float,
+    stale: float,
+    memory_s: float,
+    cloud_p: FloatArray,
+    cloud_v: FloatArray,
+    cloud_id: Int64Array,
+    capacity: int,
+) -> tuple[int, int, int, float, int, float]:
+    """One update: placement, then (unless a Python self filter has candidates) the rest.
+
+    Returns ``(placed, candidates, cloud n, cloud t, unknown, nearest)``; cloud n is -1 when
+    the Python self filter must run on the candidates before :func:`_finish`.
+    """
+    placed, nc = _place_rows(
+        raw,
+        t_rx,
+        frames,
+        f,
+        s,
+        si,
+        cand_pts,
+        False,
+        stream_max,
+        floor,
+        dt_max,
+        cap_c,
+        cap_u,
+        cap_h,
+        cap_r,
+        cap_margin,
+        cap_own,
+    )
+    if py_filter and nc > 0:
+        return placed, nc, -1, 0.0, 0, 0.0
+    n, t, n_unknown, nearest = _fill(
+        t_rx, f, s, si, nc, now, stale, memory_s, cloud_p, cloud_v, cloud_id, capacity
+    )
+    return placed, nc, n, t, n_unknown, nearest
+
+
+@kernel
+def _finish(
+    drop: BoolArray,
+    t_rx: FloatArray,
+    f: FloatArray,
+    s: Int8Array,
+    si: Int64Array,
+    nc: int,
+    now: float,
+    stale: float,
+    memory_s: float,
+    cloud_p: FloatArray,
+    cloud_v: FloatArray,
+    cloud_id: Int64Array,
+    capacity: int,
+) -> tuple[int, float, int, float]:
+    """The rest of :func:`_cycle` once the Python self filter returned ``drop``."""
+    _apply_drops(drop, nc, s, si)
+    return _fill(t_rx, f, s, si, nc, now, stale, memory_s, cloud_p, cloud_v, cloud_id, capacity)
+
+
+_NO_CAPS_2D: Final = np.zeros((2, 6))[:, :3]  # zero capsules, laid out like BodyModel's views
+_NO_CAPS_1D: Final = np.zeros(0)
+_NO_OWN: Final = np.zeros((1, 0), dtype=np.bool_)  # no own-capsule exclusions
+
+
+class Localizer:
+    """Measurement-time sensor poses and points, per-sensor states and the obstacle cloud.
+
+    See the module docstring for the semantics: a reading is placed once, with the pose of
+    the cycle it is first seen in, and its point is kept in the base frame until the sensor's
+    next reading; the self and floor filters run once per reading.
+
+    Args:
+        layout: the resolved skin layout.
+        kin: the kinematics (its frames must include every link of the layout).
+        self_filter: drops points on the robot's own body (e.g. ``BodyModel.points_inside`` with
+            a margin, or :class:`SphereSelfFilter`); evaluated only on the points placed in a
+            cycle, with that cycle's kinematics; None keeps them. A
+            :class:`CapsuleSelfFilter` is evaluated inside the compiled cycle (same result,
+            no Python call).
+        floor_z: drop points with z below this (m, base frame); default the layout's, None
+            disables floor removal.
+
+    Attributes (valid after :meth:`update`, all preallocated, length n = sensors; they are
+    views of the localizer's per-sensor tables, written in place):
+        state: ``int8 (n,)`` POINT / FREE / UNKNOWN.
+        unknown_mask: ``bool (n,)`` state == UNKNOWN.
+        n_unknown: count of unknown sensors.
+        kept: ``bool (n,)`` the sensor's point went into the cloud.
+        distances: ``(n,)`` reading (m) of each sensor (meaningful where state == POINT).
+        origins: ``(n, 3)`` sensor origins (m, base frame) at the pose each sensor was last
+            placed with: the cycle its current reading was first seen in (or the last
+            :meth:`update_poses` call, which re-places every sensor and its reading).
+        beams: ``(n, 3)`` beam directions (unit, base frame), placed like ``origins``.
+        points: ``(n, 3)`` ``origin + distance * beam`` of each sensor's current reading, at
+            its measurement-time pose (only POINT rows are obstacle points; NaN rows were
+            placed with non-finite kinematics).
+        t_placed: ``(n,)`` receive time (s) of the reading each row of ``points`` belongs to
+            (NaN before the first update).
+        n_placed: sensors placed by the last :meth:`update`.
+        nearest: smallest distance (m) over the kept points, ``inf`` when none.
+        velocities: ``(n, 3)`` approach velocity (m/s, base frame) of each stored point, along
+            its beam: the change of the world point between two consecutive readings of the
+            same sensor, projected on the beam (so the sensor's own motion cancels), smoothed,
+            approach only (receding is taken as 0: never loosen a constraint on noise); 0 for a
+            first reading, a jump, or a batch of more than 24 new readings in one update (the
+            first update, the end of a gap: no stream to difference).
+        memory_s: obstacle memory (s): a sensor's last published point stays in the cloud this
+            long after its reading, even once the sensor has turned away (it reads free) or
+            its data went stale: a target that left a beam's view because the arm moved is not
+            gone. 0 (the default) disables it. Remembered points carry no velocity.
+        mem_points: ``(n, 3)`` each sensor's last published point; ``mem_t`` ``(n,)`` its
+            receive time (s), ``-inf`` never.
+        velocity_dt_max: readings further apart than this (s) are not differenced (a gap, not
+            a stream); default 2.5 PROX periods.
+
+    """
+
+    def __init__(
+        self,
+        layout: ResolvedLayout,
+        kin: Kinematics,
+        self_filter: SelfFilter | None = None,
+        floor_z: float | str | None = "layout",
+    ) -> None:
+        n = layout.n_sensors
+        self.n_sensors = n
+        self.stale_after = layout.stale_after
+        self.floor_z: float | None = (
+            layout.floor_z if floor_z == "layout" else (None if floor_z is None else float(floor_z))
+        )
+        self.self_filter = self_filter
+        self.links = layout.links
+        fids = [kin.frame_id(link) for link in layout.links]
+        slot = {link: i for i, link in enumerate(layout.links)}
+        M = layout.sensor_mount
+        a_local = np.einsum("nij,nj->ni", M[:, :3, :3], layout.sensor_axis)
+        a_local /= np.linalg.norm(a_local, axis=1, keepdims=True)
+        # the per-sensor tables the kernels work on (see the _F_/_S_/_I_ columns)
+        f = np.zeros((n, _NF))
+        f[:, _F_T] = np.nan
+        f[:, _F_RAW] = 0.0
+        f[:, _F_MEM_T] = -np.inf
+        f[:, _F_P_LINK : _F_P_LINK + 3] = M[:, :3, 3]
+        f[:, _F_A_LINK : _F_A_LINK + 3] = a_local
+        s = np.zeros((n, _NS), dtype=np.int8)
+        s[:, _S_STATE] = UNKNOWN
+        s[:, _S_UNKNOWN] = 1
+        s[:, _S_CODE] = UNKNOWN
+        s[:, _S_NOT_SELF] = 1
+        si = np.zeros((n, _NI), dtype=np.int64)
+        si[:, _I_FRAME] = [fids[slot[link]] for link in layout.sensor_link]
+        # range limits in the wire's mm codes: a POINT needs min <= code <= max (codes above
+        # 0xFFFD are FREE/FAULT, so max is clipped there); between max and 0xFFFE a code is
+        # FREE, below min UNKNOWN (min <= max + 1 always: min_range < max_range is validated)
+        si[:, _I_MIN] = np.clip(np.ceil(layout.min_range * 1000.0 - 1e-6), 0, 0xFFFD)
+        si[:, _I_MAX] = np.clip(np.floor(layout.max_range * 1000.0 + 1e-6), 0, 0xFFFD)
+        self._f, self._s, self._si = f, s, si
+        self._cand_pts = np.zeros((n, 3))
+        self.origins: FloatArray = f[:, _F_ORIGIN : _F_ORIGIN + 3]
+        self.beams: FloatArray = f[:, _F_BEAM : _F_BEAM + 3]
+        self.points: FloatArray = f[:, _F_POINT : _F_POINT + 3]
+        self.distances: FloatArray = f[:, _F_DIST]
+        self.t_placed: FloatArray = f[:, _F_T]
+        self.velocities: FloatArray = f[:, _F_VEL : _F_VEL + 3]
+        self.mem_points: FloatArray = f[:, _F_MEM : _F_MEM + 3]
+        self.mem_t: FloatArray = f[:, _F_MEM_T]
+        self.state: Int8Array = s[:, _S_STATE]
+        self.unknown_mask: BoolArray = s[:, _S_UNKNOWN].view(np.bool_)
+        self.kept: BoolArray = s[:, _S_KEPT].view(np.bool_)
+        self.n_unknown = n
+        self.n_placed = 0
+        self._n_kept = 0
+        self._nearest = math.inf
+        self.memory_s = 0.0
+        self.velocity_dt_max = 2.5 / max(layout.rates.prox_rate_hz, 1e-9)
+        self._max_frame = max(fids, default=-1)
+        self._data: Any = None
+        self._frames = np.zeros((0, _SE3_DOUBLES))
+        self._copy_frames = False
+        self._bind(kin)
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run every kernel once on scratch copies of the tables, leaving the state alone.
+
+        That compiles them, or loads them from numba's on-disk cache, so that no control cycle
+        ever waits for numba.
+        """
+        n = self.n_sensors
+        f, s, si, cand = self._f.copy(), self._s.copy(), self._si.copy(), self._cand_pts.copy()
+        raw, t = np.zeros(n, dtype=np.uint16), np.zeros(n)
+        pts, vel, ids = np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1, dtype=np.int64)
+        no_drop = np.zeros(0, dtype=np.bool_)
+        c, u, h, r, margin, own, _ = self._caps()
+        fr = self._frames
+        _place_rows(raw, t, fr, f, s, si, cand, True, 0, 0.0, 1.0, c, u, h, r, margin, own)
+        _apply_drops(no_drop, 0, s, si)
+        _cycle(
+            raw,
+            t,
+            fr,
+            f,
+            s,
+            si,
+            cand,
+            0,
+            0.0,
+            1.0,
+            c,
+            u,
+            h,
+            r,
+            margin,
+            own,
+            True,
+            0.0,
+            1.0,
+            1.0,
+            pts,
+            vel,
+            ids,
+            1,
+        )
+        _finish(no_drop, t, f, s, si, 0, 0.0, 1.0, 1.0, pts, vel, ids, 1)
+
+    # -- the link transforms -----------------------------------------------------------------
+    def _bind(self, kin: Kinematics, zero_copy: bool = True) -> None:
+        """Attach to ``kin.data``: a live ``(n_frames, 12)`` view of its frame placements.
+
+        pinocchio keeps ``data.oMf`` as one contiguous vector of SE3 (a column-major rotation,
+        then the translation: 12 doubles each); when the element addresses confirm that
+        layout the kernel reads the placements through one strided view, with no copy per
+        cycle. Otherwise (or without ``zero_copy``) the used frames are copied into a
+        buffer of the same layout at every update.
+        """
+        data = kin.data
+        oMf = data.oMf
+        nf = len(oMf)
+        if self._max_frame >= nf:
+            raise ValueError(f"the kinematics has {nf} frames, the skin needs {self._max_frame}")
+        rots = [oMf[k].rotation for k in range(nf)]
+        poss = [oMf[k].translation for k in range(nf)]
+        base = int(rots[0].__array_interface__["data"][0]) if nf else 0
+        step = _SE3_DOUBLES * 8
+        contiguous = nf > 0 and all(
+            int(r.__array_interface__["data"][0]) == base + step * k
+            and int(p.__array_interface__["data"][0]) == base + step * k + 72
+            and r.flags.f_contiguous
+            and r.dtype == np.float64
+            for k, (r, p) in enumerate(zip(rots, poss, strict=True))
+        )
+        self._data = data  # keeps the placements alive as long as the view
+        if zero_copy and contiguous:
+            self._frames = as_strided(rots[0], shape=(nf, _SE3_DOUBLES), strides=(step, 8))
+            self._copy_frames = False
+        else:
+            self._frames = np.zeros((nf, _SE3_DOUBLES))
+            self._copy_frames = True
+        self._used_frames = sorted({int(k) for k in self._si[:, _I_FRAME]})
+
+    def _sync_frames(self, kin: Kinematics) -> None:
+        """Rebind to a new ``kin.data``, or copy the used placements (the fallback)."""
+        if kin.data is not self._data:
+            self._bind(kin, zero_copy=not self._copy_frames)
+        if self._copy_frames:
+            oMf = kin.data.oMf
+            fr = self._frames
+            for k in self._used_frames:
+                pose = oMf[k]
+                fr[k, :9] = np.asarray(pose.rotation).ravel(order="F")
+                fr[k, 9:] = pose.translation
+
+    def _caps(
+        self,
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, float, BoolArray, bool]:
+        """The kernel's self-filter arguments: capsules, margin, own mask, call Python?"""
+        sf = self.self_filter
+        if isinstance(sf, CapsuleSelfFilter):
+            b = sf.body
+            own = _NO_OWN if sf.own is None else sf.own
+            return b.center, b.axis, b.half_length, b.radius, sf.margin, own, False
+        return (
+            _NO_CAPS_2D,
+            _NO_CAPS_2D,
+            _NO_CAPS_1D,
+            _NO_CAPS_1D,
+            0.0,
+            _NO_OWN,
+            sf is not None,
+        )
+
+    # -- placement ---------------------------------------------------------------------------
+    def update_poses(self, kin: Kinematics) -> None:
+        """Place every sensor, and re-place its current reading, at the current kinematics.
+
+        Not part of the cycle (which places only new readings): for tests and tools that want
+        every sensor's pose now. Points move to the current pose, as if every current reading
+        had just been measured (with zero velocity); states and the cloud are left as they
+        are until the next :meth:`update`.
+        """
+        if kin.data is not self._data or self._copy_frames:
+            self._sync_frames(kin)
+        c, u, h, r, margin, own, py = self._caps()
+        floor = -math.inf if self.floor_z is None else float(self.floor_z)
+        _, nc = _place_rows(
+            np.zeros(self.n_sensors, dtype=np.uint16),
+            self.t_placed.copy(),
+            self._frames,
+            self._f,
+            self._s,
+            self._si,
+            self._cand_pts,
+            True,
+            _SCALAR_MAX,
+            floor,
+            float(self.velocity_dt_max),
+            c,
+            u,
+            h,
+            r,
+            margin,
+            own,
+        )
+        if py and nc and self.self_filter is not None:
+            drop = np.ascontiguousarray(self.self_filter(self._cand_pts[:nc]), dtype=np.bool_)
+            _apply_drops(drop, nc, self._s, self._si)
+
+    # -- the cycle ---------------------------------------------------------------------------
+    def update(
+        self,
+        kin: Kinematics,
+        raw_mm: NDArray[np.uint16],
+        t_rx: FloatArray,
+        now: float,
+        cloud: ObstacleCloud,
+    ) -> None:
+        """Place the new readings, update every sensor's state and refill ``cloud``.
+
+        Args:
+            kin: kinematics already updated with this cycle's joints (the pose new readings
+                are placed with).
+            raw_mm: ``uint16 (n,)`` distance codes (mm, 0xFFFF free, 0xFFFE fault).
+            t_rx: ``(n,)`` receive times (s, loop clock), -inf when never received. A sensor
+                whose code or receive time differs from what was last placed has a new
+                reading.
+            now: the loop clock (s).
+            cloud: filled in place (points in m, base frame, at measurement time; sensor ids =
+                global indices; velocities = approach velocities along the beams (m/s);
+                ``t`` = newest receive time among its points, else ``now``).
+
+        """
+        if kin.data is not self._data or self._copy_frames:
+            self._sync_frames(kin)
+        sf = self.self_filter
+        c, u, h, r, margin, own, py = self._caps()
+        fz = self.floor_z
+        f, s, si = self._f, self._s, self._si
+        # floats, whatever the caller set: another argument type would compile the kernel anew
+        now = float(now)
+        stale = float(self.stale_after)
+        memory_s = float(self.memory_s)
+        placed, nc, n, t, n_unknown, nearest = _cycle(
+            raw_mm,
+            t_rx,
+            self._frames,
+            f,
+            s,
+            si,
+            self._cand_pts,
+            _SCALAR_MAX,
+            -math.inf if fz is None else float(fz),
+            float(self.velocity_dt_max),
+            c,
+            u,
+            h,
+            r,
+            margin,
+            own,
+            py,
+            now,
+            stale,
+            memory_s,
+            cloud.points,
+            cloud.velocities,
+            cloud.sensor_ids,
+            cloud.capacity,
+        )
+        if n < 0 and sf is not None:  # the Python self filter, on the candidates only
+            drop = np.ascontiguousarray(sf(self._cand_pts[:nc]), dtype=np.bool_)
+            n, t, n_unknown, nearest = _finish(
+                drop,
+                t_rx,
+                f,
+                s,
+                si,
+                nc,
+                now,
+                stale,
+                memory_s,
+                cloud.points,
+                cloud.velocities,
+                cloud.sensor_ids,
+                cloud.capacity,
+            )
+        self.n_placed = placed
+        self.n_unknown = n_unknown
+        self._n_kept = n
+        self._nearest = nearest
+        cloud.n = n
+        cloud.t = t
+
+    @property
+    def nearest(self) -> float:
+        """Smallest reading distance (m) over the sensors in the cloud, ``inf`` when none."""
+        return self._nearest
+
+    def unknown_count_for(self, sensors: Sequence[int] | NDArray[np.integer] | range) -> int:
+        """How many of the given global sensor indices are unknown."""
+        sel = np.asarray(list(sensors) if isinstance(sensors, range) else sensors, dtype=np.intp)
+        return int(np.count_nonzero(self.unknown_mask[sel]))
+
+
+class CapsuleSelfFilter:
+    """Self filter of a :class:`~skind.model.body.BodyModel`'s capsules grown by ``margin``.
+
+    Calling it is ``body.points_inside(points, margin)``. A :class:`Localizer` given one
+    evaluates the same test inside its compiled cycle, on the capsules' current ``center``,
+    ``axis``, ``half_length`` and ``radius`` (so ``body.update`` must have run for the cycle,
+    as for the call), without a Python call per cycle; the result is the same up to rounding
+    for points on a capsule's surface (within about 1e-15 m).
+
+    With ``own`` (:func:`skind.perception.self_filter.own_capsules`), a reading of sensor i is not
+    tested
+    against the capsules k with ``own[i, k]``: the capsules of its own link that contain it.
+    A beam leaves its own link's convex hull and never meets that link again, so a point
+    inside such a capsule is an obstacle closer than the control geometry, not the robot.
+    Only the localizer's compiled cycle knows each point's sensor; a plain call tests every
+    capsule (use :meth:`drops` for the per-sensor test).
+
+    Args:
+        body: the body model (updated every cycle before the localizer).
+        margin: added to every capsule radius (m).
+        own: ``(n_sensors, n_capsules)`` capsules each sensor ignores; None: none.
+
+    """
+
+    def __init__(self, body: BodyModel, margin: float = 0.0, own: BoolArray | None = None) -> None:
+        self.body = body
+        self.margin = float(margin)
+        if own is not None and (own.ndim != 2 or own.shape[1] != body.n):
+            raise ValueError(f"own must be (n_sensors, {body.n}), got {own.shape}")
+        self.own: BoolArray | None = (
+            None if own is None else np.ascontiguousarray(own, dtype=np.bool_)
+        )
+
+    def __call__(self, points: FloatArray) -> BoolArray:
+        """Return True for the points within ``margin`` of some capsule."""
+        return self.body.points_inside(points, self.margin)
+
+    def drops(self, points: FloatArray, sensors: NDArray[np.intp]) -> BoolArray:
+        """The localizer's test: True for points within ``margin`` of a non-own capsule.
+
+        ``sensors`` are the global indices of the sensors that measured ``points``.
+        """
+        if len(points) == 0:
+            return np.zeros(0, dtype=bool)
+        d = self.body.distances(points)  # (n_capsules, N), to the surfaces
+        inside = d <= self.margin
+        if self.own is not None:
+            inside &= ~self.own[np.asarray(sensors, dtype=np.intp)].T
+        out: BoolArray = np.asarray(inside.any(axis=0), dtype=bool)
+        return out
+
+
+class SphereSelfFilter:
+    """Self filter of link-attached spheres (the seed's self-spheres, §3.2.3).
+
+    Args:
+        kin: the kinematics, updated every cycle before the filter is called.
+        spheres: ``(link, centre (3,) m in the link frame, radius m)`` per sphere.
+        margin: added to every radius (m).
+
+    """
+
+    def __init__(
+        self,
+        kin: Kinematics,
+        spheres: Sequence[tuple[str, Sequence[float], float]],
+        margin: float = 0.0,
+    ) -> None:
+        self.kin = kin
+        self._fids = [kin.frame_id(s[0]) for s in spheres]
+        self._c_local = np.array([s[1] for s in spheres], dtype=float).reshape(-1, 3)
+        self._r2 = (np.array([s[2] for s in spheres], dtype=float) + margin) ** 2
+        self._c = np.zeros_like(self._c_local)
+
+    def centres(self) -> FloatArray:
+        """Sphere centres (k, 3) in the base frame at the kinematics' current joints."""
+        for k, fid in enumerate(self._fids):
+            oMf = self.kin.data.oMf[fid]
+            self._c[k] = oMf.rotation @ self._c_local[k] + oMf.translation
+        return self._c
+
+    def __call__(self, points: FloatArray) -> BoolArray:
+        """Return True for the points inside any sphere."""
+        c = self.centres()
+        d2 = ((points[:, None, :] - c[None, :, :]) ** 2).sum(axis=2)
+        out: BoolArray = (d2 <= self._r2[None, :]).any(axis=1)
+        return out
+
+
+class SkinPerception:
+    """The daemon's perception stage: skin source -> localizer -> obstacle cloud.
+
+    Matches the daemon's seam ``perception.update(t, kin)``, ``perception.n_unknown``,
+    ``perception.diagnostics()`` and ``perception.close()``.
+
+    Args:
+        source: the skin source (opened by :meth:`open`).
+        localizer: the localizer for the same layout.
+        cloud: the cloud filled every cycle.
+
+    """
+
+    def __init__(self, source: SkinSource, localizer: Localizer, cloud: ObstacleCloud) -> None:
+        self.source = source
+        self.localizer = localizer
+        self.cloud = cloud
+        self.t = float("-inf")
+
+    @classmethod
+    def from_layout(
+        cls,
+        layout: ResolvedLayout,
+        kin: Kinematics,
+        cloud: ObstacleCloud,
+        self_filter: SelfFilter | None = None,
+        **source_kwargs: Any,
+    ) -> SkinPerception:
+        """Build the source (not opened) and the localizer of ``layout``."""
+        source = make_skin_source(layout, **source_kwargs)
+        return cls(source, Localizer(layout, kin, self_filter), cloud)
+
+    def open(self) -> None:
+        """Open the skin buses (HardwareInitError naming the bus if one cannot be opened)."""
+        self.source.open()
+
+    def update(self, t: float, kin: Kinematics) -> None:
+        """Receive what arrived (stamped ``t``, s, loop clock), then localize into the cloud."""
+        self.t = t
+        src = self.source
+        src.poll(t)
+        self.localizer.update(kin, src.raw_mm, src.t_rx, t, self.cloud)
+
+    @property
+    def n_unknown(self) -> int:
+        """Sensors whose reading is unknown (stale, faulted, never received, too close)."""
+        return self.localizer.n_unknown
+
+    @property
+    def stale_sensors(self) -> int:
+        """Sensors whose reading is older than ``stale_after`` or was never received."""
+        return self.source.n_stale
+
+    def diagnostics(self) -> dict[str, Any]:
+        """Driver counters (summed and per bus), unknown/stale counts, points, bus health."""
+        src = self.source
+        return {
+            "counters": src.counters().as_dict(),
+            "buses": src.bus_counters(),
+            "unknown_sensors": self.localizer.n_unknown,
+            "stale_sensors": src.n_stale,
+            "points": self.cloud.n,
+            "quiet_buses": src.quiet_buses(self.t),
+            "bus_errors": src.bus_errors(),
+            "poll_errors": src.poll_errors,
+        }
+
+    def close(self) -> None:
+        """Close the skin buses; safe to call twice."""
+        self.source.close()

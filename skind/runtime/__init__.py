@@ -1,0 +1,1 @@
+"""Running the loop: daemon, builder, timing, real-time setup and systemd notification."""

@@ -1,0 +1,236 @@
+"""Builds the daemon's components from a validated configuration, once, at start.
+
+Everything the 1 kHz cycle touches is allocated here with fixed sizes (the QP, ruckig, the
+point cloud, the sensor arrays), so the cycle itself only fills arrays in place.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Collection
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from hal.interface import ArmBackend, RobotSpec
+from hal.registry import backend_class
+from skind.config import SkindConfig
+from skind.config.control import BodyConfig
+from skind.control.base import Controller, ControlStatus
+from skind.control.factory import make_controller
+from skind.control.limiter import Limiter
+from skind.control.task import TaskRef
+from skind.control.tracking import GoalTracker
+from skind.errors import ConfigError
+from skind.model.body import BodyModel
+from skind.model.kinematics import Kinematics, resolve_urdf
+from skind.perception.layout import ResolvedLayout, make_emulator, resolve_layout
+from skind.perception.localizer import SkinPerception
+from skind.perception.self_filter import layout_self_filter
+from skind.types import ObstacleCloud
+
+if TYPE_CHECKING:
+    from hal.sim.world import ProxyCapsule
+
+
+def robot_spec(cfg: SkindConfig) -> RobotSpec:
+    """The HAL's plain description of the configured arm."""
+    r = cfg.robot
+    lim = r.limits
+    return RobotSpec(
+        name=r.name,
+        urdf=resolve_urdf(r.urdf),
+        joints=r.joints,
+        q_min=lim.q_min,
+        q_max=lim.q_max,
+        dq_max=lim.dq_max,
+        ddq_max=lim.ddq_max,
+        dddq_max=lim.dddq_max,
+        q_home=r.q_home,
+        period=cfg.loop.period,
+    )
+
+
+def make_arm(cfg: SkindConfig) -> ArmBackend:
+    """Instantiate (not configure) the configured HAL backend."""
+    spec = robot_spec(cfg)
+    name = cfg.hal.backend
+    cls = backend_class(name)
+    if name == "pybullet":
+        pb = cfg.hal.pybullet
+        return cls(spec, pacing=pb.pacing, gui=pb.gui, max_force=pb.max_force)  # type: ignore[call-arg]
+    if name == "franka":
+        fr = cfg.hal.franka
+        return cls(  # type: ignore[call-arg]
+            spec,
+            ip=fr.ip,
+            realtime=fr.realtime,
+            reconnect_backoff=fr.reconnect_backoff,
+            reconnect_backoff_max=fr.reconnect_backoff_max,
+            cutoff_frequency=fr.cutoff_frequency,
+        )
+    if name == "replay":
+        # each recorded bus is replayed on the channel the configuration's skin listens on
+        channels = {b.name: b.channel for b in cfg.skin.buses}
+        return cls(spec, path=cfg.hal.replay.path, channels=channels)  # type: ignore[call-arg]
+    return cls(spec)
+
+
+@dataclass
+class Components:
+    """Everything one daemon runs; ``close`` releases it all (idempotent)."""
+
+    arm: ArmBackend
+    kin: Kinematics
+    controller: Controller
+    ok_status: ControlStatus
+    task: TaskRef
+    tracker: GoalTracker
+    limiter: Limiter
+    cloud: ObstacleCloud
+    body: BodyModel
+    layout: ResolvedLayout | None = None
+    perception: Any = None
+    emulator: Any = None
+    telemetry: Any = None
+    recorder: Any = None
+    extras: list[Any] = field(default_factory=list)
+    #: the kinematic-only world of a ``kinematic`` skin emulator (joints set each cycle)
+    kinematic_world: Any = None
+    _closed: bool = False
+
+    def close(self) -> None:
+        """Shut the arm down and close buses, worlds and recorders; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        self.arm.shutdown()
+        for part in (self.recorder, self.emulator, self.perception, *self.extras):
+            close = getattr(part, "close", None)
+            if close is not None:
+                close()
+
+
+def build_components(cfg: SkindConfig, recorder: Any = None) -> Components:
+    """Build every stage of the loop from ``cfg`` (the arm is created, not yet configured)."""
+    r = cfg.robot
+    kin = Kinematics(r.urdf, r.joints, r.tool.link, r.tool.xyz, r.tool.rpy)
+    lim = r.limits
+    limiter = Limiter(lim.dq_max, lim.ddq_max, lim.dddq_max, cfg.loop.period)
+    cc = cfg.controller
+    links = [f.name for f in kin.model.frames]
+    layout = resolve_layout(cfg.skin, links=links)
+    cloud = ObstacleCloud(capacity=max(512, layout.n_sensors))
+    # room for the whole cloud plus the qp's floor points (one per capsule)
+    body = BodyModel(kin, r.body, capacity=cloud.capacity + len(r.body.capsules))
+    # the capsule self filter, run inside the localizer's compiled cycle; a sensor ignores the
+    # capsules of its own link that contain it (skind.perception.self_filter)
+    self_filter = layout_self_filter(body, r.body, layout)
+    perception = SkinPerception.from_layout(layout, kin, cloud, self_filter=self_filter)
+    perception.localizer.memory_s = cfg.skin.memory_s
+    controller = make_controller(
+        cc.kind,
+        kin,
+        lim,
+        cc.ik,
+        cfg.loop.period,
+        qp=cc.qp,
+        flacco=cc.flacco,
+        body=body,
+        box=cc.box,
+    )
+    arm = make_arm(cfg)
+    comps = Components(
+        arm=arm,
+        kin=kin,
+        controller=controller,
+        ok_status=ControlStatus.OK,
+        task=TaskRef(),
+        tracker=GoalTracker(cfg.controller.ik, cfg.controller.goal),
+        limiter=limiter,
+        cloud=cloud,
+        body=body,
+        layout=layout,
+        perception=perception,
+        recorder=recorder,
+    )
+    return comps
+
+
+def sensing_proxy(body: BodyConfig, kin: Kinematics, links: Collection[str]) -> list[ProxyCapsule]:
+    """The body capsules as the sensing world's robot proxy, in plain types for hal.
+
+    Each capsule is expressed in the frame of a link the simulated robot has (``links``): its
+    own, or else a URDF link frame moved by the same joint. The capsules contain the links'
+    collision meshes (``CapsuleConfig.radius``), which the skin emulator relies on to know
+    which rays may meet the robot.
+
+    Raises:
+        ConfigError: a capsule's frame is not in the model or no simulated link carries it.
+
+    """
+    model = kin.model
+    out: list[ProxyCapsule] = []
+    for i, cap in enumerate(body.capsules):
+        a, b = np.asarray(cap.a, dtype=float), np.asarray(cap.b, dtype=float)
+        name = cap.link
+        if name not in links:
+            if not model.existFrame(name):
+                raise ConfigError(None, f"robot.body.capsules[{i}].link", f"{name!r} not found")
+            frame = model.frames[model.getFrameId(name)]
+            hosts = [
+                f for f in model.frames if f.name in links and f.parentJoint == frame.parentJoint
+            ]
+            if not hosts:
+                raise ConfigError(
+                    None,
+                    f"robot.body.capsules[{i}].link",
+                    f"{name!r}: no link of the simulated robot moves with it",
+                )
+            to_host = hosts[0].placement.inverse() * frame.placement
+            R, p = np.asarray(to_host.rotation), np.asarray(to_host.translation)
+            a, b, name = R @ a + p, R @ b + p, hosts[0].name
+        out.append((name, tuple(a.tolist()), tuple(b.tolist()), float(cap.radius)))
+    return out
+
+
+def emulator_mode(cfg: SkindConfig) -> str:
+    """``world``, ``kinematic`` or ``off``: who produces skin frames (see HalConfig)."""
+    mode = cfg.hal.skin_emulator
+    if mode == "auto":
+        return "world" if cfg.hal.backend == "pybullet" else "off"
+    return mode
+
+
+def attach_emulator(comps: Components, cfg: SkindConfig) -> None:
+    """Create the emulated skin once the arm is configured (the pybullet world exists then).
+
+    ``world`` ray-casts in the arm backend's own world; ``kinematic`` builds a kinematic-only
+    world whose joints follow the measured state every cycle. Either world gets a sensing world
+    (:meth:`hal.sim.world.SimWorld.enable_sensing`) whose robot is :func:`sensing_proxy`: the
+    emulator's rays hit primitive shapes only.
+    """
+    mode = emulator_mode(cfg)
+    if mode == "off" or comps.layout is None:
+        return
+    if mode == "world":
+        world = getattr(comps.arm, "world", None)
+        if world is None:
+            raise ConfigError(
+                None,
+                "hal.skin_emulator",
+                f"'world' needs a backend with a simulated world; {comps.arm.name!r} has none "
+                "(use 'kinematic')",
+            )
+        if hasattr(world, "enable_sensing") and world.sensing is None:
+            world.enable_sensing(sensing_proxy(cfg.robot.body, comps.kin, world.link_index))
+        comps.emulator = make_emulator(comps.layout, world, cfg.skin)
+        return
+    from hal.sim.world import SimWorld
+
+    spec = comps.arm.robot
+    kworld = SimWorld(spec.urdf, spec.joints, spec.q_home, time_step=spec.period, kinematic=True)
+    comps.extras.append(kworld)
+    kworld.enable_sensing(sensing_proxy(cfg.robot.body, comps.kin, kworld.link_index))
+    comps.kinematic_world = kworld
+    comps.emulator = make_emulator(comps.layout, kworld, cfg.skin)

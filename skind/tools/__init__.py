@@ -1,0 +1,1 @@
+"""Offline tools around the daemon: scenario benchmarks and session recording."""

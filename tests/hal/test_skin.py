@@ -1,0 +1,185 @@
+"""SkinSource's drain: the virtual-bus fast path and the generic path give the same result."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import can
+import numpy as np
+import pytest
+
+from drivers.skin_can import prox_message
+from hal.skin import SkinBusSpec, SkinSource, open_bus
+from skind.perception.layout import SkinConfig, make_skin_source, resolve_layout
+
+
+class ListBus(can.BusABC):
+    """A non-virtual bus (the generic path): serves a list of messages, then raises if told."""
+
+    def __init__(self, msgs: list[can.Message], fail_after: bool = False) -> None:
+        super().__init__(channel="list")
+        self.msgs = msgs
+        self.fail_after = fail_after
+        self.recv_calls = 0
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        self.recv_calls += 1
+        if self.msgs:
+            return self.msgs.pop(0), False
+        if self.fail_after:
+            raise can.CanOperationError("interface gone")
+        return None, False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise NotImplementedError
+
+
+@pytest.fixture
+def layout_cfg(skin_cfg: SkinConfig) -> SkinConfig:
+    return skin_cfg
+
+
+def _frames(unit_id: int, counter: int, d: int) -> list[can.Message]:
+    """One PROX frame per bank of a 6-sensor unit."""
+    return [prox_message(unit_id, bank, counter, [d, d + 1, d + 2]) for bank in range(2)]
+
+
+@pytest.fixture
+def senders(skin_cfg: SkinConfig) -> Iterator[list[can.BusABC]]:
+    buses = [can.Bus(b.channel, interface="virtual") for b in skin_cfg.buses]
+    try:
+        yield buses
+    finally:
+        for b in buses:
+            b.shutdown()
+
+
+def test_virtual_fast_path_reads_what_the_generic_path_reads(
+    skin_cfg: SkinConfig, senders: list[can.BusABC]
+) -> None:
+    layout = resolve_layout(skin_cfg)
+    unit = next(u for u in layout.units if u.n_sensors == 6)
+    f = unit.first_index
+    fast = make_skin_source(layout)
+    # the same channels through filters that accept everything: the generic BusReader path
+    everything = [{"can_id": 0, "can_mask": 0}]
+
+    def filtered(spec: SkinBusSpec) -> can.BusABC:
+        return can.Bus(channel=spec.channel, interface="virtual", can_filters=everything)
+
+    slow = make_skin_source(layout, bus_factory=filtered)
+    fast.open()
+    slow.open()
+    try:
+        assert [q is not None for q in fast._queues] == [True, True]
+        assert [q is None for q in slow._queues] == [True, True]
+        assert fast.poll(0.5) == 0 and slow.poll(0.5) == 0
+        for k in range(3):
+            for m in _frames(unit.unit_id, k, 100 * (k + 1)):
+                senders[unit.bus].send(m)
+            assert fast.poll(1.0 + k) == 2 and slow.poll(1.0 + k) == 2
+            np.testing.assert_array_equal(fast.raw_mm, slow.raw_mm)
+            np.testing.assert_array_equal(fast.t_rx, slow.t_rx)
+            np.testing.assert_array_equal(fast.last_rx, slow.last_rx)
+        assert list(fast.raw_mm[f : f + 6]) == [300, 301, 302, 300, 301, 302]
+        assert fast.counters().as_dict() == slow.counters().as_dict()
+        assert fast.counters().accepted == 6 and fast.bus_errors() == 0
+        assert fast.n_stale == layout.n_sensors - 6
+        assert list(np.flatnonzero(~fast.stale_mask)) == list(range(f, f + 6))
+        assert fast.quiet_buses(3.0) == [layout.buses[1 - unit.bus].name]
+    finally:
+        fast.close()
+        slow.close()
+
+
+def test_fast_path_bounds_each_poll_and_counts_a_closed_bus(
+    skin_cfg: SkinConfig, senders: list[can.BusABC]
+) -> None:
+    layout = resolve_layout(skin_cfg)
+    unit = layout.units[0]
+    src = make_skin_source(layout, max_frames_per_poll=3)
+    src.open()
+    try:
+        for k in range(4):
+            for m in _frames(unit.unit_id, k, 200):
+                senders[unit.bus].send(m)
+        assert src.poll(1.0) == 3
+        assert src.poll(1.001) == 3
+        assert src.poll(1.002) == 2
+        assert src.poll(1.003) == 0
+        assert src.counters().accepted == 8
+        # a bus shut down under the source: recv raises; counted, never into the loop
+        senders[unit.bus].send(_frames(unit.unit_id, 4, 200)[0])
+        reader = src.readers[unit.bus]
+        reader.bus.shutdown()
+        assert src.poll(1.004) == 0
+        assert src.bus_errors() == 1 and reader.last_bus_error is not None
+        assert src.poll_errors == 0
+    finally:
+        src.close()
+
+
+def test_filters_set_after_open_are_honoured_without_stalling(
+    skin_cfg: SkinConfig, senders: list[can.BusABC]
+) -> None:
+    layout = resolve_layout(skin_cfg)
+    unit = layout.units[0]
+    src = make_skin_source(layout)
+    src.open()
+    try:
+        bank0 = prox_message(unit.unit_id, 0, 0, [1, 2, 3]).arbitration_id
+        src.readers[unit.bus].bus.set_filters([{"can_id": bank0 + 1, "can_mask": 0x7FF}])
+        for m in _frames(unit.unit_id, 0, 500) + _frames(unit.unit_id + 1, 0, 600):
+            senders[unit.bus].send(m)
+        # the first two are refused (and taken off the queue), the next two still read
+        assert src.poll(1.0) == 2
+        assert src.readers[unit.bus].bus.queue.empty()  # type: ignore[attr-defined]
+        assert src.counters().frames == 2
+    finally:
+        src.close()
+
+
+def test_other_interfaces_use_the_generic_reader(skin_cfg: SkinConfig) -> None:
+    layout = resolve_layout(skin_cfg)
+    unit = layout.units[0]
+    buses = {0: ListBus(_frames(unit.unit_id, 0, 400), fail_after=True), 1: ListBus([])}
+    names = [b.name for b in layout.buses]
+
+    def factory(spec: SkinBusSpec) -> can.BusABC:
+        return buses[names.index(spec.name)]
+
+    src = make_skin_source(layout, bus_factory=factory)
+    src.open()
+    try:
+        assert src._queues == [None, None]
+        assert src.poll(2.0) == 2
+        assert list(src.raw_mm[:6]) == [400, 401, 402, 400, 401, 402]
+        assert src.bus_errors() == 1  # the third recv raised and ended that bus's drain
+        assert buses[1].recv_calls == 1  # the generic path's one empty recv
+    finally:
+        src.close()
+
+
+def test_default_factory_opens_virtual_buses(skin_cfg: SkinConfig) -> None:
+    spec = SkinSource(
+        [SkinBusSpec("a", "virtual", skin_cfg.buses[0].channel, 1_000_000, ())], 0
+    ).buses[0]
+    bus = open_bus(spec)
+    try:
+        assert isinstance(bus, can.interfaces.virtual.VirtualBus)
+    finally:
+        bus.shutdown()
+
+
+def test_staleness_refers_to_the_last_poll(skin_cfg: SkinConfig) -> None:
+    layout = resolve_layout(skin_cfg)
+    src = make_skin_source(layout)
+    assert src.n_stale == layout.n_sensors  # before any poll: never received
+    src.t_rx[:3] = 1.0
+    src.poll(1.0 + layout.stale_after - 0.001)
+    assert src.n_stale == layout.n_sensors - 3
+    assert list(np.flatnonzero(~src.stale_mask)) == [0, 1, 2]
+    src.poll(1.0 + layout.stale_after + 0.001)
+    assert src.n_stale == layout.n_sensors
+    src.poll(float("nan"))  # a NaN clock: nothing is fresh
+    assert src.n_stale == layout.n_sensors
