@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from hal.types import FloatArray
 from skind.config import IkConfig, RobotConfig
 from skind.control.base import Controller
 from skind.control.factory import make_controller
@@ -28,7 +29,7 @@ from skind.control.qp import QpController
 from skind.control.task import TaskRef
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics
-from skind.types import FloatArray, ObstacleCloud
+from skind.types import ObstacleCloud
 
 PERIOD = 0.001
 N_POINTS = 162

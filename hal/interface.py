@@ -17,11 +17,9 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
 from hal.errors import HardwareInitError
-
-FloatArray = NDArray[np.float64]
+from hal.types import FloatArray
 
 
 class HalStatus(enum.IntEnum):

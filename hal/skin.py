@@ -45,6 +45,7 @@ from drivers.skin_can import (
     replay_log,
 )
 from hal.errors import HardwareInitError
+from hal.types import FloatArray
 
 __all__ = [
     "DIST_FAULT",
@@ -61,8 +62,6 @@ __all__ = [
 ]
 
 _log = logging.getLogger(__name__)
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -74,12 +74,12 @@ from hal.errors import HardwareInitError
 from hal.interface import (
     ArmBackend,
     ClockKind,
-    FloatArray,
     HalStatus,
     JointState,
     Lifecycle,
     RobotSpec,
 )
+from hal.types import FloatArray
 
 #: libfranka's TCP command port (FCI).
 COMMAND_PORT = 1337

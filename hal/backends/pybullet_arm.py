@@ -13,8 +13,9 @@ import numpy as np
 import pybullet as pb
 
 from hal.errors import HardwareInitError
-from hal.interface import ArmBackend, ClockKind, FloatArray, HalStatus, JointState, RobotSpec
+from hal.interface import ArmBackend, ClockKind, HalStatus, JointState, RobotSpec
 from hal.sim.world import SimWorld
+from hal.types import FloatArray
 
 
 class PybulletArm(ArmBackend):

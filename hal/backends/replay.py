@@ -32,7 +32,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hal.errors import HardwareInitError
-from hal.interface import ArmBackend, ClockKind, FloatArray, HalStatus, JointState, RobotSpec
+from hal.interface import ArmBackend, ClockKind, HalStatus, JointState, RobotSpec
+from hal.types import FloatArray
 
 __all__ = ["END_OF_RECORDING", "FRAME_TIME_TOLERANCE", "ReplayArm", "load_session"]
 

@@ -76,10 +76,10 @@ from drivers.skin_can.codec import DIST_FAULT, DIST_FREE, FrameType, UnitState
 from drivers.skin_can.crc import CRC8_TABLE, id_prefix_register
 from hal.jit import kernel
 from hal.sim.world import SensingWorld, SimWorld, transform_points
+from hal.types import FloatArray
 
 __all__ = ["EmulatedUnit", "EmulatorStats", "SkinEmulator", "open_emulator_buses"]
 
-FloatArray = NDArray[np.float64]
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 _PROX = struct.Struct("<HHHB")

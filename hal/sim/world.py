@@ -33,9 +33,8 @@ from numpy.typing import NDArray
 
 from hal.errors import HardwareInitError
 from hal.jit import kernel
+from hal.types import FloatArray, IntArray
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 #: A position (m) and a quaternion (x, y, z, w) as pybullet returns them.
 Pose = tuple[Sequence[float], Sequence[float]]
 #: One capsule of the robot's sensing proxy: link name, the segment's ends ``a`` and ``b`` in the

@@ -7,12 +7,13 @@ from typing import Protocol
 
 import numpy as np
 
+from hal.types import FloatArray
 from skind.config import JointLimits
 from skind.config.control import JointBoxConfig
 from skind.control.kernels import box_saturate, box_update
 from skind.control.task import TaskRef
 from skind.model.kinematics import Kinematics
-from skind.types import FloatArray, ObstacleCloud
+from skind.types import ObstacleCloud
 
 
 class ControlStatus(enum.IntEnum):

@@ -31,6 +31,7 @@ import math
 import numpy as np
 
 from hal.jit import kernel
+from hal.types import FloatArray, IntArray
 from skind.config import IkConfig, JointLimits
 from skind.config.control import BodyConfig, FlaccoConfig, JointBoxConfig
 from skind.control.base import ControlStatus
@@ -41,7 +42,7 @@ from skind.control.kernels import sns as _sns
 from skind.control.task import TaskRef
 from skind.model.body import BodyModel, Proximity
 from skind.model.kinematics import Kinematics
-from skind.types import FloatArray, IntArray, ObstacleCloud
+from skind.types import ObstacleCloud
 
 
 def flacco_magnitude(d: FloatArray, v_max: float, rho: float, alpha: float) -> FloatArray:

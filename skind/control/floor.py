@@ -23,9 +23,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hal.jit import kernel
+from hal.types import FloatArray, IntArray
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics
-from skind.types import FloatArray, IntArray, ObstacleCloud
+from skind.types import ObstacleCloud
 
 #: sensor id of a floor point in :attr:`FloorPoints.cloud` (no sensor saw it).
 FLOOR_ID = -1

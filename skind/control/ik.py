@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from hal.types import FloatArray
 from skind.config import IkConfig, JointLimits
 from skind.config.control import JointBoxConfig
 from skind.control.base import ControlStatus, JointVelocityBox
@@ -24,7 +25,7 @@ from skind.control.kernels import ik_command, solve_damped
 from skind.control.task import TaskRef
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics
-from skind.types import FloatArray, ObstacleCloud
+from skind.types import ObstacleCloud
 
 
 class IkController:

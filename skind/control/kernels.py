@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from hal.jit import kernel
-from skind.types import FloatArray
+from hal.types import FloatArray
 
 #: damping floor: keeps ``J J^T + lambda I`` invertible at an exact singularity when lambda0 = 0,
 #: small enough that the null-space leakage ``|J N qdot0|`` stays far below 1e-9.

@@ -16,11 +16,9 @@ from collections.abc import Sequence
 
 import numpy as np
 import ruckig
-from numpy.typing import NDArray
 
 from hal.jit import kernel
-
-FloatArray = NDArray[np.float64]
+from hal.types import FloatArray
 
 
 class LimiterOutcome(enum.IntEnum):

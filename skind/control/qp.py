@@ -71,10 +71,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import NDArray
 from proxsuite import proxqp
 
 from hal.jit import kernel
+from hal.types import BoolArray, FloatArray
 from skind.config import IkConfig, JointLimits
 from skind.config.control import BodyConfig, JointBoxConfig, QpConfig
 from skind.control.base import ControlStatus
@@ -84,9 +84,7 @@ from skind.control.task import TaskRef
 from skind.errors import ConfigError, SolverError
 from skind.model.body import BodyModel, SoftProximity
 from skind.model.kinematics import Kinematics
-from skind.types import FloatArray, ObstacleCloud
-
-BoolArray = NDArray[np.bool_]
+from skind.types import ObstacleCloud
 
 _SOLVED = proxqp.QPSolverOutput.PROXQP_SOLVED
 _INFEASIBLE = proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from skind.types import FloatArray
+from hal.types import FloatArray
 
 
 @dataclass

@@ -12,12 +12,10 @@ from collections.abc import Sequence
 
 import numpy as np
 import pinocchio as pin
-from numpy.typing import NDArray
 
 from hal.jit import kernel
+from hal.types import FloatArray
 from skind.config import GoalConfig, IkConfig
-
-FloatArray = NDArray[np.float64]
 
 
 def quat_to_matrix(q: Sequence[float]) -> FloatArray:

@@ -27,14 +27,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from hal.jit import kernel
+from hal.types import BoolArray, FloatArray, IntArray
 from skind.config.control import BodyConfig
 from skind.model.kinematics import Kinematics
-from skind.types import FloatArray, IntArray
-
-BoolArray = NDArray[np.bool_]
 
 #: doubles per pinocchio SE3 in ``data.oMi``: a column-major 3x3 rotation, then the translation.
 _SE3_DOUBLES = 12

@@ -39,10 +39,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
-from numpy.typing import NDArray
 from pydantic import Field, ValidationError, model_validator
 
 from hal.skin import SkinBusSpec, SkinSource, UnitSpec
+from hal.types import FloatArray, IntArray
 from skind.config.base import Model
 from skind.errors import ConfigError
 
@@ -50,8 +50,6 @@ if TYPE_CHECKING:
     from hal.sim.emulator import EmulatedUnit, SkinEmulator
     from hal.sim.world import SimWorld
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 Vec3 = tuple[float, float, float]
 PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 

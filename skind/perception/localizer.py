@@ -59,6 +59,7 @@ from numpy.typing import NDArray
 
 from hal.jit import kernel
 from hal.skin import DIST_FAULT, SkinSource
+from hal.types import BoolArray, FloatArray, Int8Array, IntArray
 from skind.model.kinematics import Kinematics
 from skind.perception.layout import ResolvedLayout, make_skin_source
 from skind.types import ObstacleCloud
@@ -77,10 +78,6 @@ __all__ = [
     "SphereSelfFilter",
 ]
 
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
-Int8Array = NDArray[np.int8]
-Int64Array = NDArray[np.int64]
 
 POINT: Final = 1
 FREE: Final = 0
@@ -150,7 +147,7 @@ def _place_rows(
     frames: FloatArray,
     f: FloatArray,
     s: Int8Array,
-    si: Int64Array,
+    si: IntArray,
     cand_pts: FloatArray,
     force: bool,
     stream_max: int,
@@ -304,7 +301,7 @@ def _place_rows(
 
 
 @kernel
-def _apply_drops(drop: BoolArray, nc: int, s: Int8Array, si: Int64Array) -> None:
+def _apply_drops(drop: BoolArray, nc: int, s: Int8Array, si: IntArray) -> None:
     """Mark the candidates the self filter dropped (``drop[j]`` for candidate ``j``)."""
     if drop.shape[0] != nc:
         raise ValueError("the self filter must return one flag per point")
@@ -320,14 +317,14 @@ def _fill(
     t_rx: FloatArray,
     f: FloatArray,
     s: Int8Array,
-    si: Int64Array,
+    si: IntArray,
     nc: int,
     now: float,
     stale: float,
     memory_s: float,
     cloud_p: FloatArray,
     cloud_v: FloatArray,
-    cloud_id: Int64Array,
+    cloud_id: IntArray,
     capacity: int,
 ) -> tuple[int, float, int, float]:
     """Obstacle memory, states and the cloud; returns ``(cloud n, cloud t, unknown, nearest)``."""
@@ -397,7 +394,7 @@ def _cycle(
     frames: FloatArray,
     f: FloatArray,
     s: Int8Array,
-    si: Int64Array,
+    si: IntArray,
     cand_pts: FloatArray,
     stream_max: int,
     floor: float,
@@ -414,7 +411,7 @@ def _cycle(
     memory_s: float,
     cloud_p: FloatArray,
     cloud_v: FloatArray,
-    cloud_id: Int64Array,
+    cloud_id: IntArray,
     capacity: int,
 ) -> tuple[int, int, int, float, int, float]:
     """One update: placement, then (unless a Python self filter has candidates) the rest.
@@ -455,14 +452,14 @@ def _finish(
     t_rx: FloatArray,
     f: FloatArray,
     s: Int8Array,
-    si: Int64Array,
+    si: IntArray,
     nc: int,
     now: float,
     stale: float,
     memory_s: float,
     cloud_p: FloatArray,
     cloud_v: FloatArray,
-    cloud_id: Int64Array,
+    cloud_id: IntArray,
     capacity: int,
 ) -> tuple[int, float, int, float]:
     """The rest of :func:`_cycle` once the Python self filter returned ``drop``."""

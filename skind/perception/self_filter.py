@@ -18,19 +18,16 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 
+from hal.types import BoolArray, FloatArray
 from skind.config.control import BodyConfig
 from skind.perception.localizer import CapsuleSelfFilter
-from skind.types import FloatArray
 
 if TYPE_CHECKING:
     from skind.model.body import BodyModel
     from skind.perception.layout import ResolvedLayout
 
 __all__ = ["layout_self_filter", "own_capsules"]
-
-BoolArray = NDArray[np.bool_]
 
 
 def own_capsules(

@@ -34,6 +34,7 @@ import numpy as np
 
 from hal.interface import ArmBackend, ClockKind, HalStatus, JointState, Lifecycle
 from hal.jit import kernel
+from hal.types import FloatArray
 from skind.api.goals import Goal
 from skind.config import SkindConfig
 from skind.control.limiter import CommandMonitor, LimiterOutcome
@@ -42,7 +43,6 @@ from skind.errors import GoalError, SkindError
 from skind.runtime.builder import Components, attach_emulator, build_components
 from skind.runtime.sdnotify import Notifier
 from skind.runtime.timing import CycleStats, HybridTimer
-from skind.types import FloatArray
 
 log = logging.getLogger("skind")
 

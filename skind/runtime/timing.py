@@ -11,9 +11,8 @@ import threading
 import time
 
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from hal.types import FloatArray
 
 
 class HybridTimer:

@@ -33,14 +33,13 @@ from typing import Any, Literal
 
 import can
 import numpy as np
-from numpy.typing import NDArray
 
 from hal.skin import SkinBusSpec
+from hal.types import FloatArray
 from skind.errors import SkindError
 
 __all__ = ["SESSION_FORMAT", "Recorder", "RecordingError"]
 
-FloatArray = NDArray[np.float64]
 
 #: ``session.json``'s ``format`` value.
 SESSION_FORMAT = "skind-session"

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from hal.types import FloatArray
 from skind.config import IkConfig, RobotConfig
 from skind.config.control import QpConfig
 from skind.control.base import Controller, ControlStatus
@@ -14,7 +15,7 @@ from skind.control.factory import make_controller
 from skind.control.task import TaskRef
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics
-from skind.types import FloatArray, ObstacleCloud
+from skind.types import ObstacleCloud
 from tests.support import PERIOD, sphere_points
 
 RADIUS = 0.06

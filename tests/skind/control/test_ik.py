@@ -5,13 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hal.types import FloatArray
 from skind.config import IkConfig, JointLimits
 from skind.config.control import JointBoxConfig
 from skind.control.base import ControlStatus, JointVelocityBox
 from skind.control.ik import IkController
 from skind.control.task import TaskRef
 from skind.model.kinematics import Kinematics
-from skind.types import FloatArray, ObstacleCloud
+from skind.types import ObstacleCloud
 from tests.support import PERIOD, random_q
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hal.types import FloatArray
 from skind.config import IkConfig, JointLimits
 from skind.config.control import QpConfig
 from skind.control.base import JointVelocityBox
@@ -13,7 +14,7 @@ from skind.control.qp import _SLACK_MAX, QpController, _shortfall, _slack_proble
 from skind.control.task import TaskRef
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics
-from skind.types import FloatArray, ObstacleCloud
+from skind.types import ObstacleCloud
 from tests.support import PERIOD, random_q
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hal.types import FloatArray
 from skind.config import IkConfig, JointLimits
 from skind.config.control import JointBoxConfig, QpConfig
 from skind.control.base import ControlStatus
@@ -14,7 +15,7 @@ from skind.control.task import TaskRef
 from skind.errors import ConfigError
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics
-from skind.types import FloatArray, ObstacleCloud
+from skind.types import ObstacleCloud
 from tests.support import PERIOD, random_q, sphere_points
 
 

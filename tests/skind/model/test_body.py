@@ -8,11 +8,11 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
+from hal.types import FloatArray
 from skind.config import JointLimits
 from skind.config.control import PANDA_CAPSULES, BodyConfig, CapsuleConfig
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics, rpy_matrix
-from skind.types import FloatArray
 from tests.support import random_q, sphere_points
 
 
