@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,7 +12,11 @@ import can
 
 from drivers.skin_can.decoder import Counters, SkinDecoder, UnitSpec
 
-__all__ = ["ReplayResult", "replay_log"]
+__all__ = ["ReplayResult", "candump_error_channels", "replay_log"]
+
+#: SocketCAN's error-frame flags in a candump identifier (linux/can.h, linux/can/error.h)
+_CAN_ERR_FLAG = 0x20000000
+_CAN_ERR_BUSERROR = 0x00000080
 
 
 @dataclass(frozen=True)
@@ -38,6 +43,32 @@ class ReplayResult:
         }
 
 
+def candump_error_channels(path: Path) -> deque[str | int]:
+    """The channels of a candump log's error-frame lines, in file order.
+
+    python-can's candump reader yields error frames without their channel (``channel=None``),
+    although each line names it (``(t) skin0 20000080#...``). Replaying one bus of a multi-bus log
+    filters by channel, so those frames would be neither decoded nor counted. This reads the
+    channel back from the lines that reader turns into error frames: the identifier has
+    ``CAN_ERR_FLAG`` and ``CAN_ERR_BUSERROR`` set, with or without data after ``#``. A channel of
+    digits is an int, as python-can gives it. Lines it cannot parse are left to python-can.
+    """
+    out: deque[str | int] = deque()
+    with open(path, encoding="utf-8", errors="replace") as f:
+        for line in f:
+            parts = line.split()
+            if len(parts) < 3 or "#" not in parts[2]:
+                continue
+            try:
+                can_id = int(parts[2].split("#", 1)[0], 16)
+            except ValueError:
+                continue
+            if can_id & _CAN_ERR_FLAG and can_id & _CAN_ERR_BUSERROR:
+                ch = parts[1]
+                out.append(int(ch) if ch.isdigit() else ch)
+    return out
+
+
 def replay_log(
     path: str | Path,
     units: Sequence[UnitSpec],
@@ -55,7 +86,8 @@ def replay_log(
         units: The units on the recorded bus.
         stale_after: Staleness window, s (as for the daemon).
         channel: If not None, only frames whose ``msg.channel`` equals this are decoded (for
-            logs of several buses); others are skipped and not counted.
+            logs of several buses); others are skipped and not counted. The error frames of a
+            candump log count on the channel their line names (:func:`candump_error_channels`).
 
     Returns:
         The counters and the number of sensors and units seen.
@@ -81,10 +113,18 @@ def replay_log(
         raise
     except Exception as exc:  # unknown suffix (ValueError), bad header (e.g. BLFParseError)
         raise ValueError(f"cannot read CAN log {p}: {type(exc).__name__}: {exc}") from exc
+    error_channels = (
+        candump_error_channels(p)
+        if channel is not None and isinstance(reader, can.CanutilsLogReader)
+        else deque()
+    )
     try:
         with reader:
             for msg in reader:
-                if channel is not None and msg.channel != channel:
+                ch = msg.channel
+                if ch is None and msg.is_error_frame and error_channels:
+                    ch = error_channels.popleft()
+                if channel is not None and ch != channel:
                     continue
                 feed(msg, msg.timestamp)
     except OSError:

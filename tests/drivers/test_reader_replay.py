@@ -284,3 +284,35 @@ def test_replay_corrupt_file_names_the_path(tmp_path: Path) -> None:
     path.write_bytes(b"\x00garbage" * 20)
     with pytest.raises(ValueError, match=r"corrupt\.blf"):
         replay_log(path, UNITS)
+
+
+def test_replay_counts_candump_error_frames_on_their_channel(tmp_path: Path) -> None:
+    """python-can reads candump error frames without a channel; each still counts on its bus.
+
+    Error frames as python-can's writer writes them (``20000080#`` and eight data bytes) and as
+    candump writes them without data (``20000080#``), interleaved on two channels.
+    """
+    path = tmp_path / "two.log"
+    with can.CanutilsLogWriter(path) as writer:
+        for k in range(3):
+            for ch in ("can0", "can1"):
+                m = prox_message(1, 0, k, [1, 2, 3], timestamp=10.0 + k * 0.01)
+                m.channel = ch
+                writer.on_message_received(m)
+        err = can.Message(timestamp=10.5, is_error_frame=True, channel="can1", dlc=8)
+        writer.on_message_received(err)
+    with path.open("a") as f:
+        f.write("(10.600000) can0 20000080#\n")
+        f.write("(10.700000) can1 20000080#\n")
+        f.write("(10.800000) can1 20000080#0000000000000000\n")
+    # python-can itself gives these frames no channel: the reason for the recovery
+    assert [m.channel for m in can.LogReader(path) if m.is_error_frame] == [None] * 4
+    per_channel = {ch: replay_log(path, UNITS, channel=ch).counters for ch in ("can0", "can1")}
+    assert per_channel["can0"].error_frame == 1
+    assert per_channel["can0"].frames == 4
+    assert per_channel["can1"].error_frame == 3
+    assert per_channel["can1"].frames == 6
+    assert all(c.accepted == 3 for c in per_channel.values())
+    everything = replay_log(path, UNITS).counters
+    assert everything.frames == 10
+    assert everything.error_frame == 4
