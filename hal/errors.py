@@ -1,9 +1,17 @@
-"""HAL errors by phase; skind re-exports them under its own hierarchy's names."""
+"""The error root of skind and its HAL, and the HAL's errors by phase.
+
+The root lives here because hal never imports skind; :mod:`skind.errors` re-exports it, so one
+``except SkindError`` catches both the HAL's errors and skind's own.
+"""
 
 from __future__ import annotations
 
 
-class HalError(Exception):
+class SkindError(Exception):
+    """Root of every error skind and its HAL raise on purpose."""
+
+
+class HalError(SkindError):
     """Root of the errors a HAL backend raises outside the cycle."""
 
 

@@ -1,4 +1,8 @@
-"""The skind error hierarchy: exceptions by phase, each carrying the data that explains it."""
+"""The skind error hierarchy: exceptions by phase, each carrying the data that explains it.
+
+The root, :class:`SkindError`, is defined in :mod:`hal.errors` (hal cannot import skind) so that
+the HAL's errors derive from it too.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +13,7 @@ from hal.errors import (
     HardwareInitError,
     HardwareOperationError,
     HardwareTimeoutError,
+    SkindError,
 )
 
 __all__ = [
@@ -21,10 +26,6 @@ __all__ = [
     "SkindError",
     "SolverError",
 ]
-
-
-class SkindError(Exception):
-    """Root of every error skind raises on purpose."""
 
 
 class ConfigError(SkindError, ValueError):
