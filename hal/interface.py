@@ -15,11 +15,15 @@ from __future__ import annotations
 import enum
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hal.errors import HardwareInitError
 from hal.types import FloatArray
+
+if TYPE_CHECKING:  # the simulator's type only: this module never imports pybullet
+    from hal.sim.world import SimWorld
 
 
 class HalStatus(enum.IntEnum):
@@ -157,6 +161,30 @@ class ArmBackend(ABC):
     def diagnostics(self) -> dict[str, float | int | str | None]:
         """Backend-specific figures for the diagnostics publication (called off the hot path)."""
         return {}
+
+    # -- capabilities (defaults for backends without them) ---------------------------------
+    @property
+    def world(self) -> SimWorld | None:
+        """The simulated world the arm moves in, or None (real hardware, replay).
+
+        A simulating backend overrides this; the emulated skin ray-casts in that world.
+        """
+        return None
+
+    def poll_reconnect(self, now: float | None = None) -> bool:
+        """Background reconnection while in fault; cheap when nothing is due.
+
+        A backend whose link can drop (e.g. the robot's network) overrides this to reconnect
+        with backoff; the fault still needs an operator's ``recover``. The default has no link
+        to lose and does nothing.
+
+        Args:
+            now: current time on ``time.monotonic``'s clock (s); None reads it.
+
+        Returns:
+            True if the backend is connected.
+        """
+        return True
 
     # -- hooks -------------------------------------------------------------------------------
     @abstractmethod

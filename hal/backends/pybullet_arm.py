@@ -46,13 +46,18 @@ class PybulletArm(ArmBackend):
         self.pacing = pacing
         self.gui = gui
         self.max_force = [float(f) for f in max_force]
-        self.world: SimWorld | None = None
+        self._world: SimWorld | None = None
         self._cmd = np.zeros(self.n_dof)
         self._steps = 0
         self._step_error: str | None = None
 
+    @property
+    def world(self) -> SimWorld | None:
+        """The pybullet world (None until configured)."""
+        return self._world
+
     def _on_configure(self) -> None:
-        self.world = SimWorld(
+        self._world = SimWorld(
             self.robot.urdf,
             self.robot.joints,
             self.robot.q_home,
@@ -61,17 +66,17 @@ class PybulletArm(ArmBackend):
         )
 
     def _on_deactivate(self) -> None:
-        if self.world is not None:
+        if self._world is not None:
             self._cmd[:] = 0.0
-            self.world.command_velocity(self._cmd, self.max_force)
+            self._world.command_velocity(self._cmd, self.max_force)
 
     def _on_shutdown(self) -> None:
-        if self.world is not None:
-            self.world.close()
+        if self._world is not None:
+            self._world.close()
 
     def read(self, state: JointState) -> HalStatus:
         """Joint state from the simulator at the current simulated time."""
-        world = self.world
+        world = self._world
         if world is None:
             self.last_error = "pybullet: read() before configure()"
             return HalStatus.ERROR
@@ -93,7 +98,7 @@ class PybulletArm(ArmBackend):
         As a robot takes its command with its next control tick, the simulated arm takes it
         with its next physics step: the servo update is part of simulating, not of the cycle.
         """
-        if self.world is None:
+        if self._world is None:
             self.last_error = "pybullet: write() before configure()"
             return HalStatus.ERROR
         if self._step_error is not None:
@@ -108,7 +113,7 @@ class PybulletArm(ArmBackend):
         A simulator failure (the physics server gone) is kept and makes the next read() and
         write() return ERROR with it, so the daemon faults instead of raising here.
         """
-        world = self.world
+        world = self._world
         if world is None or self._step_error is not None:
             return
         try:
@@ -122,7 +127,7 @@ class PybulletArm(ArmBackend):
     def diagnostics(self) -> dict[str, float | int | str | None]:
         """Simulated time and step count."""
         return {
-            "sim_time": None if self.world is None else self.world.t,
+            "sim_time": None if self._world is None else self._world.t,
             "steps": self._steps,
             "pacing": self.pacing,
         }

@@ -396,12 +396,12 @@ class Daemon:
     def _fault_cycle(self) -> None:
         """In fault no motion is commanded; a recover request re-activates the arm here.
 
-        Backends that can lose their link (``poll_reconnect``) try to reconnect with backoff
-        meanwhile; the fault still needs an operator's recover.
+        Backends that can lose their link try to reconnect with backoff meanwhile
+        (:meth:`~hal.interface.ArmBackend.poll_reconnect`); the fault still needs an operator's
+        recover.
         """
-        poll = getattr(self.arm, "poll_reconnect", None)
-        if poll is not None and self._recovery is None and not self._recover_lock.locked():
-            poll()
+        if self._recovery is None and not self._recover_lock.locked():
+            self.arm.poll_reconnect()
         req = self._recovery
         if req is not None:
             self._recovery = None

@@ -27,6 +27,7 @@ import numpy as np
 
 from skind.api.goals import Goal
 from skind.config import SkindConfig
+from skind.errors import SkindError
 from skind.runtime.daemon import Daemon
 from skind.tools.scenario import Scenario
 
@@ -238,16 +239,18 @@ def _run(
     daemon: Daemon, sc: Scenario, cfg: SkindConfig, controller: str, plot_dir: Path | None
 ) -> BenchResult:
     daemon.start()
-    world = daemon.arm.world  # type: ignore[attr-defined]
+    world = daemon.arm.world
+    if world is None:
+        raise SkindError(f"bench: backend {daemon.arm.name!r} has no simulated world")
     bodies = []
     for ob in sc.obstacle:
         p0 = ob.position_at(0.0)
         if ob.shape == "sphere":
             assert ob.radius is not None
-            bodies.append(world.add_sphere(ob.radius, p0))
+            bodies.append(world.add_sphere(ob.radius, list(p0)))
         else:
             assert ob.half_extents is not None
-            bodies.append(world.add_box(ob.half_extents, p0))
+            bodies.append(world.add_box(ob.half_extents, list(p0)))
     period = cfg.loop.period
     emulator = daemon.c.emulator
     if emulator is not None and hasattr(emulator, "power_on"):
