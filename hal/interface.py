@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import enum
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, ClassVar, Self
 
 import numpy as np
 
 from hal.errors import HardwareInitError
+from hal.options import BackendOptions, expect_options
 from hal.types import FloatArray
 
 if TYPE_CHECKING:  # the simulator's type only: this module never imports pybullet
@@ -114,12 +116,38 @@ class ArmBackend(ABC):
     name: str = "abstract"
     #: who paces the loop when this backend runs.
     clock: ClockKind = ClockKind.HOST
+    #: the model of this backend's ``[hal.<name>]`` table (see :mod:`hal.options`).
+    options: ClassVar[type[BackendOptions]] = BackendOptions
 
     def __init__(self, robot: RobotSpec) -> None:
         self.robot = robot
         self.n_dof = len(robot.joints)
         self.lifecycle = Lifecycle.UNCONFIGURED
         self.last_error: str | None = None
+
+    @classmethod
+    def from_options(
+        cls,
+        robot: RobotSpec,
+        options: BackendOptions,
+        *,
+        skin_channels: Mapping[str, str] | None = None,
+    ) -> Self:
+        """Build the backend (not yet configured) from its validated options table.
+
+        The default passes the options' fields to the constructor as keyword arguments, which
+        suits a backend whose constructor takes exactly its options.
+
+        Args:
+            robot: the arm.
+            options: an instance of :attr:`options`.
+            skin_channels: skin bus name -> the channel the configured skin listens on (a
+                backend that plays skin frames sends them there).
+
+        Raises:
+            HardwareInitError: ``options`` is not this backend's model, or is refused.
+        """
+        return cls(robot, **dict(expect_options(options, cls.options, cls.name)))
 
     # -- lifecycle ---------------------------------------------------------------------------
     def configure(self) -> None:

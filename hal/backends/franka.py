@@ -65,11 +65,12 @@ import os
 import socket
 import threading
 import time
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Mapping, Sequence
+from typing import Any, Self
 
 import numpy as np
 
+from hal.backends.options import FrankaOptions
 from hal.errors import HardwareInitError
 from hal.interface import (
     ArmBackend,
@@ -79,6 +80,7 @@ from hal.interface import (
     Lifecycle,
     RobotSpec,
 )
+from hal.options import BackendOptions, expect_options
 from hal.types import FloatArray
 
 #: libfranka's TCP command port (FCI).
@@ -194,6 +196,7 @@ class FrankaArm(ArmBackend):
 
     name = "franka"
     clock = ClockKind.HAL
+    options = FrankaOptions
 
     def __init__(
         self,
@@ -292,6 +295,25 @@ class FrankaArm(ArmBackend):
         self.reconnects = 0
         self.recoveries = 0
         self.last_reconnect_error: str | None = None
+
+    @classmethod
+    def from_options(
+        cls,
+        robot: RobotSpec,
+        options: BackendOptions,
+        *,
+        skin_channels: Mapping[str, str] | None = None,
+    ) -> Self:
+        """Build from ``[hal.franka]``."""
+        o = expect_options(options, FrankaOptions, cls.name)
+        return cls(
+            robot,
+            ip=o.ip,
+            realtime=o.realtime,
+            reconnect_backoff=o.reconnect_backoff,
+            reconnect_backoff_max=o.reconnect_backoff_max,
+            cutoff_frequency=o.cutoff_frequency,
+        )
 
     # -- lifecycle hooks ---------------------------------------------------------------------
     def _on_configure(self) -> None:

@@ -7,13 +7,16 @@ cycle advances the physics by exactly one control period.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Self
 
 import numpy as np
 import pybullet as pb
 
+from hal.backends.options import PybulletOptions
 from hal.errors import HardwareInitError
 from hal.interface import ArmBackend, ClockKind, HalStatus, JointState, RobotSpec
+from hal.options import BackendOptions, expect_options
 from hal.sim.world import SimWorld
 from hal.types import FloatArray
 
@@ -29,6 +32,7 @@ class PybulletArm(ArmBackend):
     """
 
     name = "pybullet"
+    options = PybulletOptions
 
     def __init__(
         self,
@@ -50,6 +54,18 @@ class PybulletArm(ArmBackend):
         self._cmd = np.zeros(self.n_dof)
         self._steps = 0
         self._step_error: str | None = None
+
+    @classmethod
+    def from_options(
+        cls,
+        robot: RobotSpec,
+        options: BackendOptions,
+        *,
+        skin_channels: Mapping[str, str] | None = None,
+    ) -> Self:
+        """Build from ``[hal.pybullet]``."""
+        o = expect_options(options, PybulletOptions, cls.name)
+        return cls(robot, pacing=o.pacing, gui=o.gui, max_force=o.max_force)
 
     @property
     def world(self) -> SimWorld | None:

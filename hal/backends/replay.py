@@ -25,14 +25,16 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import can
 import numpy as np
 from numpy.typing import NDArray
 
+from hal.backends.options import ReplayOptions
 from hal.errors import HardwareInitError
 from hal.interface import ArmBackend, ClockKind, HalStatus, JointState, RobotSpec
+from hal.options import BackendOptions, expect_options
 from hal.types import FloatArray
 
 __all__ = ["END_OF_RECORDING", "FRAME_TIME_TOLERANCE", "ReplayArm", "load_session"]
@@ -84,6 +86,7 @@ class ReplayArm(ArmBackend):
 
     name = "replay"
     clock = ClockKind.SIM
+    options = ReplayOptions
 
     def __init__(
         self,
@@ -115,6 +118,18 @@ class ReplayArm(ArmBackend):
         self._next: list[int] = []
         self._buses: list[can.BusABC] = []
         self._use_host = False
+
+    @classmethod
+    def from_options(
+        cls,
+        robot: RobotSpec,
+        options: BackendOptions,
+        *,
+        skin_channels: Mapping[str, str] | None = None,
+    ) -> Self:
+        """Build from ``[hal.replay]``; each recorded bus plays on its ``skin_channels`` entry."""
+        o = expect_options(options, ReplayOptions, cls.name)
+        return cls(robot, path=o.path, channels=skin_channels)
 
     # -- lifecycle ---------------------------------------------------------------------------
     def _on_configure(self) -> None:

@@ -3,6 +3,7 @@
 The schema lives in this package's modules; this module is its public face.
 """
 
+from skind.config.hal import FrankaConfig, HalConfig, PybulletConfig, ReplayConfig
 from skind.config.schema import (
     CONFIG_DIR,
     PANDA_DDDQ_MAX,
@@ -12,15 +13,11 @@ from skind.config.schema import (
     PANDA_Q_MIN,
     PANDA_Q_READY,
     ControllerConfig,
-    FrankaConfig,
     GoalConfig,
-    HalConfig,
     IkConfig,
     JointLimits,
     LoopConfig,
-    PybulletConfig,
     RealtimeConfig,
-    ReplayConfig,
     RobotConfig,
     SkindConfig,
     ToolFrame,

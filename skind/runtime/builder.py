@@ -52,28 +52,16 @@ def robot_spec(cfg: SkindConfig) -> RobotSpec:
 
 
 def make_arm(cfg: SkindConfig) -> ArmBackend:
-    """Instantiate (not configure) the configured HAL backend."""
-    spec = robot_spec(cfg)
-    name = cfg.hal.backend
-    cls = backend_class(name)
-    if name == "pybullet":
-        pb = cfg.hal.pybullet
-        return cls(spec, pacing=pb.pacing, gui=pb.gui, max_force=pb.max_force)  # type: ignore[call-arg]
-    if name == "franka":
-        fr = cfg.hal.franka
-        return cls(  # type: ignore[call-arg]
-            spec,
-            ip=fr.ip,
-            realtime=fr.realtime,
-            reconnect_backoff=fr.reconnect_backoff,
-            reconnect_backoff_max=fr.reconnect_backoff_max,
-            cutoff_frequency=fr.cutoff_frequency,
-        )
-    if name == "replay":
-        # each recorded bus is replayed on the channel the configuration's skin listens on
-        channels = {b.name: b.channel for b in cfg.skin.buses}
-        return cls(spec, path=cfg.hal.replay.path, channels=channels)  # type: ignore[call-arg]
-    return cls(spec)
+    """Instantiate (not configure) the configured HAL backend from its ``[hal.<name>]`` options.
+
+    Raises:
+        UnknownBackendError: no backend of that name.
+        HardwareInitError: its package is missing or it refuses its options.
+    """
+    cls = backend_class(cfg.hal.backend)
+    # a backend that plays skin frames sends each bus's on the channel the skin listens on
+    channels = {b.name: b.channel for b in cfg.skin.buses}
+    return cls.from_options(robot_spec(cfg), cfg.hal.options, skin_channels=channels)
 
 
 @dataclass
