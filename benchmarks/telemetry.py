@@ -35,7 +35,8 @@ from typing import Any
 import numpy as np
 
 from skind.api.goals import Goal
-from skind.api.server import ZenohInterface, state_payload
+from skind.api.payloads import state_payload
+from skind.api.server import ZenohInterface
 from skind.config import IkConfig, RealtimeConfig, Workspace, ZenohConfig
 
 Q = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)

@@ -1,7 +1,8 @@
-"""skind's Zenoh interface: state, points and diagnostics out; goal, stop and recover in.
+"""skind's Zenoh API server: state, points and diagnostics out; goal, stop and recover in.
 
-This module implements ``shared/spec/zenoh-api.md`` (version 1) on the daemon side. Keys, all
-under ``<prefix>/<robot>/``, and who serves them:
+This module implements ``shared/spec/zenoh-api.md`` (version 1) on the daemon side, with the
+keys of :mod:`skind.api.keys`, the session of :mod:`skind.api.session` and the payloads of
+:mod:`skind.api.payloads`. Who serves each key:
 
 - ``state``, ``points``, ``diagnostics``: publishers, put by the telemetry thread (state and
   points from :meth:`ZenohInterface.offer_state` / :meth:`ZenohInterface.offer_points`,
@@ -14,53 +15,53 @@ Threads. The 1 kHz loop only calls :meth:`ZenohInterface.offer_state` and
 :meth:`ZenohInterface.offer_points`; they snapshot the values into one tuple and store its
 reference (atomic under the GIL): no lock, no syscall, no JSON, no Zenoh call. The single
 telemetry thread wakes every half state period (``0.5 / state_rate_hz``), takes the newest
-snapshot if it has not published it yet, serialises it and puts it. Waking that thread from the
-loop instead (``Event.set``) was measured at 10-20 µs per call on the loop thread against about
-1 µs for the store (``benchmarks/telemetry.py``); the price of polling is at most half a state
-period of extra latency. When the thread falls behind, the newest sample wins and the
-overwritten ones are counted (``dropped_states``, ``dropped_points``).
+snapshot if it has not published it yet, serialises it and puts it. The loop does not wake
+that thread (``Event.set`` is a syscall on the loop thread, far dearer than the store); the
+price of polling is at most half a state period of extra latency. When the thread falls
+behind, the newest sample wins and the overwritten ones are counted (``dropped_states``,
+``dropped_points``).
 
 Queryable callbacks run in Zenoh's threads and only parse, call the non-blocking
-:class:`DaemonPort` methods and reply; a recovery, which may block for seconds, runs on its own
-worker thread that replies when it is done (a Zenoh :class:`zenoh.Query` stays answerable
-until it is dropped).
+:class:`~skind.runtime.ports.DaemonPort` methods and reply; a recovery, which may block for
+seconds, runs on its own worker thread that replies when it is done (a Zenoh
+:class:`zenoh.Query` stays answerable until it is dropped).
 
-Non-finite numbers. JSON has no NaN. A non-finite ``min_distance`` is published as ``null``
-(the spec allows null, meaning nothing is perceived). Any other non-finite field makes the whole
-sample invalid: it is not published, ``invalid_states`` is counted and a warning logged (at
-most every few seconds). Non-finite obstacle points are left out of ``points``.
+A state sample that cannot be serialised (a non-finite field other than ``min_distance``, see
+:mod:`skind.api.payloads`) is not published: ``invalid_states`` is counted and a warning logged
+(at most every few seconds).
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import threading
 import time
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import zenoh
 from numpy.typing import NDArray
 
 from skind.api.client import zenoh_error_text
-from skind.api.goals import Goal, parse_goal
+from skind.api.goals import parse_goal
+from skind.api.keys import Keys
+from skind.api.payloads import (
+    PointsSnapshot,
+    StateSnapshot,
+    json_bytes,
+    points_payload,
+    snapshot,
+    state_payload,
+)
+from skind.api.session import build_zenoh_config
 from skind.config import IkConfig, Workspace, ZenohConfig
-from skind.errors import ConfigError, GoalError, SkindError
+from skind.errors import GoalError, SkindError
+from skind.runtime.ports import DaemonPort
 
-__all__ = [
-    "DaemonPort",
-    "Keys",
-    "ZenohInterface",
-    "build_zenoh_config",
-    "jsonable",
-    "points_payload",
-    "state_payload",
-]
+__all__ = ["ZenohInterface"]
 
 log = logging.getLogger(__name__)
 
@@ -71,228 +72,6 @@ RECOVER_JOIN_TIMEOUT = 10.0
 TIMING_WINDOW = 1024
 #: least interval between two warnings of the same kind from the telemetry thread (s).
 WARN_INTERVAL = 5.0
-
-_StateSnap = tuple[Any, ...]
-_PointsSnap = tuple[float, NDArray[np.float64], NDArray[np.int64]]
-
-
-class DaemonPort(Protocol):
-    """What the interface needs from the daemon; no method is called from the loop thread.
-
-    ``mode``, ``submit_goal`` and ``submit_stop`` run in Zenoh callback threads and must be
-    thread-safe and must not block (queue the request for the loop thread). ``recover`` runs
-    on the interface's recovery worker thread, one call at a time, and may block.
-    ``diagnostics`` runs on the telemetry thread once per diagnostics period.
-    """
-
-    @property
-    def mode(self) -> str:
-        """The current mode: idle, moving, reached, stopping, stopped or fault."""
-        ...
-
-    def submit_goal(self, goal: Goal) -> None:
-        """Hand a validated goal to the loop; raise GoalError if refused (e.g. in ``fault``).
-
-        The port alone decides whether the daemon's state allows a goal: the interface does
-        not check ``mode`` itself, so there is no window between a check and the submission.
-        """
-        ...
-
-    def submit_stop(self) -> None:
-        """Ask the loop for a controlled stop and hold."""
-        ...
-
-    def recover(self) -> str:
-        """Clear a fault once its cause is gone (blocking); return the resulting mode.
-
-        Raises:
-            SkindError: why the fault cannot be cleared; the text goes to the client.
-
-        """
-        ...
-
-    def diagnostics(self) -> dict[str, Any]:
-        """Loop timing, CAN counters by drop reason, stale sensors, faults (JSON-able)."""
-        ...
-
-
-@dataclass(frozen=True)
-class Keys:
-    """The key expressions of one robot's interface."""
-
-    state: str
-    points: str
-    diagnostics: str
-    goal: str
-    stop: str
-    recover: str
-    alive: str
-
-    @classmethod
-    def for_robot(cls, prefix: str, robot: str) -> Keys:
-        """Build the keys ``<prefix>/<robot>/<name>``.
-
-        Raises:
-            ConfigError: the prefix or robot name does not give valid Zenoh key expressions.
-
-        """
-        base = f"{prefix}/{robot}"
-        try:
-            zenoh.KeyExpr(base)
-        except zenoh.ZError as exc:
-            raise ConfigError(
-                None, "zenoh.prefix", f"{base!r} is not a valid Zenoh key expression: {exc}"
-            ) from None
-        return cls(
-            state=f"{base}/state",
-            points=f"{base}/points",
-            diagnostics=f"{base}/diagnostics",
-            goal=f"{base}/goal",
-            stop=f"{base}/stop",
-            recover=f"{base}/recover",
-            alive=f"{base}/alive",
-        )
-
-
-def build_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
-    """Build the Zenoh session configuration of the daemon.
-
-    Starts from ``cfg.config_file`` when given, then sets ``mode`` and
-    ``scouting/multicast/enabled``, and ``listen/endpoints`` / ``connect/endpoints`` when they
-    are non-empty. Without a config file, empty endpoint lists are set too, so an empty
-    ``listen`` means "do not listen" rather than Zenoh's default of every interface; with a
-    file, an empty list leaves the file's endpoints in place.
-
-    Raises:
-        ConfigError: the file cannot be read or a value is refused by Zenoh.
-
-    """
-    if cfg.config_file:
-        try:
-            conf = zenoh.Config.from_file(cfg.config_file)
-        except zenoh.ZError as exc:
-            raise ConfigError(
-                cfg.config_file, "zenoh.config_file", f"not a usable Zenoh configuration: {exc}"
-            ) from None
-    else:
-        conf = zenoh.Config()
-    settings: list[tuple[str, str, Any]] = [
-        ("zenoh.mode", "mode", cfg.mode),
-        ("zenoh.multicast_scouting", "scouting/multicast/enabled", cfg.multicast_scouting),
-    ]
-    if cfg.listen or not cfg.config_file:
-        settings.append(("zenoh.listen", "listen/endpoints", list(cfg.listen)))
-    if cfg.connect or not cfg.config_file:
-        settings.append(("zenoh.connect", "connect/endpoints", list(cfg.connect)))
-    for name, key, value in settings:
-        try:
-            conf.insert_json5(key, json.dumps(value))
-        except zenoh.ZError as exc:
-            problem = f"refused by Zenoh ({value!r}): {exc}"
-            raise ConfigError(cfg.config_file, name, problem) from None
-    return conf
-
-
-def _snap(values: Any) -> Any:
-    """Snapshot a vector: arrays are copied, tuples kept, other sequences made tuples."""
-    if isinstance(values, np.ndarray):
-        return values.copy()
-    if isinstance(values, tuple):
-        return values
-    return tuple(values)
-
-
-def _floats(values: Any, n: int, name: str) -> list[float]:
-    out: list[float] = (
-        np.asarray(values, dtype=np.float64).tolist()
-        if isinstance(values, np.ndarray)
-        else [float(v) for v in values]
-    )
-    if len(out) != n:
-        raise ValueError(f"{name}: expected {n} values, got {len(out)}")
-    return out
-
-
-def state_payload(snap: _StateSnap) -> bytes:
-    """Serialise a snapshot taken by :meth:`ZenohInterface.offer_state` to the state JSON.
-
-    Raises:
-        ValueError: a field other than ``min_distance`` is not finite, or a vector has the
-            wrong length.
-
-    """
-    t, seq, mode, q, dq, ee_position, ee_orientation, goal_id, min_distance, stale, fault = snap[
-        :11
-    ]
-    stop_cause = snap[11] if len(snap) > 11 else None
-    if min_distance is not None:
-        min_distance = float(min_distance)
-        if not math.isfinite(min_distance):
-            min_distance = None
-    doc = {
-        "t": float(t),
-        "seq": int(seq),
-        "mode": mode if isinstance(mode, str) else str(mode),
-        "q": _floats(q, 7, "q"),
-        "dq": _floats(dq, 7, "dq"),
-        "ee_position": _floats(ee_position, 3, "ee_position"),
-        "ee_orientation": _floats(ee_orientation, 4, "ee_orientation"),
-        "goal_id": goal_id if goal_id is None or isinstance(goal_id, str) else str(goal_id),
-        "min_distance": min_distance,
-        "stale_sensors": int(stale),
-        "fault": fault if fault is None or isinstance(fault, str) else str(fault),
-        "stop_cause": stop_cause if stop_cause is None else str(stop_cause),
-    }
-    try:
-        return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
-    except ValueError:
-        bad = [k for k, v in doc.items() if not _all_finite(v)]
-        raise ValueError(f"non-finite value in {', '.join(bad)}") from None
-
-
-def _all_finite(value: Any) -> bool:
-    if isinstance(value, float):
-        return math.isfinite(value)
-    if isinstance(value, list):
-        return all(_all_finite(v) for v in value)
-    return True
-
-
-def points_payload(snap: _PointsSnap) -> tuple[bytes, int]:
-    """Serialise a points snapshot; return the JSON and how many non-finite rows were left out.
-
-    Raises:
-        ValueError: the arrays do not have the shapes (n, 3) and (n,), or ``t`` is not finite.
-
-    """
-    t, points, sensor_ids = snap
-    if points.ndim != 2 or points.shape[1] != 3 or sensor_ids.shape != (points.shape[0],):
-        raise ValueError(
-            f"points must be (n, 3) with sensor_ids (n,), got {points.shape} and {sensor_ids.shape}"
-        )
-    if not math.isfinite(t):
-        raise ValueError(f"t = {t} is not finite")
-    finite = np.isfinite(points).all(axis=1)
-    n_bad = int(points.shape[0] - np.count_nonzero(finite))
-    if n_bad:
-        points, sensor_ids = points[finite], sensor_ids[finite]
-    doc = {"t": float(t), "points": points.tolist(), "sensor_ids": sensor_ids.tolist()}
-    return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode(), n_bad
-
-
-def jsonable(value: Any) -> Any:
-    """``value`` made JSON-safe: numpy to Python, non-finite floats to None, unknowns to str."""
-    if value is None or isinstance(value, bool | int | str):
-        return value
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple | set | frozenset):
-        return [jsonable(v) for v in value]
-    if isinstance(value, np.ndarray | np.generic):
-        return jsonable(value.tolist())
-    return str(value)
 
 
 def _percentiles_us(samples_ns: Sequence[int]) -> dict[str, float | None]:
@@ -306,10 +85,6 @@ def _percentiles_us(samples_ns: Sequence[int]) -> dict[str, float | None]:
 def _payload_bytes(query: zenoh.Query) -> bytes:
     payload = query.payload
     return b"" if payload is None else payload.to_bytes()
-
-
-def _dumps(doc: dict[str, Any]) -> bytes:
-    return json.dumps(jsonable(doc), allow_nan=False).encode()
 
 
 class ZenohInterface:
@@ -357,10 +132,10 @@ class ZenohInterface:
         self._closed = False
         # Newest snapshots, written only by the loop thread; the telemetry thread remembers the
         # last one it took and publishes a snapshot when it is a different object.
-        self._state: _StateSnap | None = None
-        self._points: _PointsSnap | None = None
-        self._state_taken: _StateSnap | None = None
-        self._points_taken: _PointsSnap | None = None
+        self._state: StateSnapshot | None = None
+        self._points: PointsSnapshot | None = None
+        self._state_taken: StateSnapshot | None = None
+        self._points_taken: PointsSnapshot | None = None
         self._states_taken = 0
         self._points_taken_n = 0
         self.states_offered = 0
@@ -502,7 +277,7 @@ class ZenohInterface:
         fault: str | None,
         stop_cause: str | None = None,
     ) -> None:
-        """Stash the newest state for the telemetry thread; about 1 µs, never blocks.
+        """Stash the newest state for the telemetry thread; cheap, never blocks.
 
         Arrays are copied here (tuples kept as they are), so the caller may pass its live
         buffers. No lock, no JSON, no Zenoh call on the caller's thread. Call it from one
@@ -526,7 +301,8 @@ class ZenohInterface:
 
         """
         snap = (
-            t, seq, mode, _snap(q), _snap(dq), _snap(ee_position), _snap(ee_orientation),
+            t, seq, mode, snapshot(q), snapshot(dq),
+            snapshot(ee_position), snapshot(ee_orientation),
             goal_id, min_distance, stale_sensors, fault, stop_cause,
         )  # fmt: skip
         self._state = snap
@@ -595,7 +371,7 @@ class ZenohInterface:
             return False
         return True
 
-    def _publish_state(self, snap: _StateSnap) -> None:
+    def _publish_state(self, snap: StateSnapshot) -> None:
         t0 = time.perf_counter_ns()
         try:
             payload = state_payload(snap)
@@ -610,7 +386,7 @@ class ZenohInterface:
                 self.published_states += 1
                 self._state_publish_ns.append(dt)
 
-    def _publish_points(self, snap: _PointsSnap) -> None:
+    def _publish_points(self, snap: PointsSnapshot) -> None:
         try:
             payload, n_bad = points_payload(snap)
         except (ValueError, TypeError) as exc:
@@ -628,7 +404,7 @@ class ZenohInterface:
             self._warn("diagnostics", f"port.diagnostics() failed: {exc!r}")
             doc = {"diagnostics_error": repr(exc)}
         doc["zenoh"] = self.counters()
-        self._put(self._pub_diag, _dumps(doc))
+        self._put(self._pub_diag, json_bytes(doc))
 
     def counters(self) -> dict[str, Any]:
         """Return the interface's own counters and state publish timing (µs), as in diagnostics."""
@@ -665,14 +441,14 @@ class ZenohInterface:
 
     def _reply(self, query: zenoh.Query, key: str, doc: dict[str, Any]) -> None:
         try:
-            query.reply(key, _dumps(doc), encoding=JSON_ENCODING)
+            query.reply(key, json_bytes(doc), encoding=JSON_ENCODING)
         except zenoh.ZError as exc:
             log.debug("reply on %s failed: %s", key, exc)
 
     @staticmethod
     def _reply_err(query: zenoh.Query, doc: dict[str, Any]) -> None:
         try:
-            query.reply_err(_dumps(doc), encoding=JSON_ENCODING)
+            query.reply_err(json_bytes(doc), encoding=JSON_ENCODING)
         except zenoh.ZError as exc:
             log.debug("error reply failed: %s", exc)
 

@@ -32,7 +32,10 @@ from skind.api.client import (
     wait_for_state,
 )
 from skind.api.goals import Goal
-from skind.api.server import Keys, ZenohInterface, build_zenoh_config, state_payload
+from skind.api.keys import Keys
+from skind.api.payloads import state_payload
+from skind.api.server import ZenohInterface
+from skind.api.session import build_zenoh_config
 from skind.cli import main as cli_main
 from skind.config import IkConfig, Workspace, ZenohConfig
 from skind.errors import ConfigError, GoalError, SkindError
