@@ -45,6 +45,7 @@ import numpy as np
 import zenoh
 from numpy.typing import NDArray
 
+from hal.types import FloatArray
 from skind.api.client import zenoh_error_text
 from skind.api.goals import parse_goal
 from skind.api.keys import Keys
@@ -267,10 +268,10 @@ class ZenohInterface:
         t: float,
         seq: int,
         mode: str,
-        q: Sequence[float],
-        dq: Sequence[float],
-        ee_position: Sequence[float],
-        ee_orientation: Sequence[float],
+        q: FloatArray | Sequence[float],
+        dq: FloatArray | Sequence[float],
+        ee_position: FloatArray | Sequence[float],
+        ee_orientation: FloatArray | Sequence[float],
         goal_id: str | None,
         min_distance: float | None,
         stale_sensors: int,

@@ -27,6 +27,7 @@ from skind.model.kinematics import Kinematics, resolve_urdf
 from skind.perception.layout import ResolvedLayout, make_emulator, resolve_layout
 from skind.perception.localizer import SkinPerception
 from skind.perception.self_filter import layout_self_filter
+from skind.runtime.ports import ApiServer, Closable, JointRecorder, Perception
 from skind.types import ObstacleCloud
 
 if TYPE_CHECKING:
@@ -78,11 +79,11 @@ class Components:
     cloud: ObstacleCloud
     body: BodyModel
     layout: ResolvedLayout | None = None
-    perception: Any = None
+    perception: Perception | None = None
     emulator: Any = None
-    telemetry: Any = None
-    recorder: Any = None
-    extras: list[Any] = field(default_factory=list)
+    telemetry: ApiServer | None = None
+    recorder: JointRecorder | None = None
+    extras: list[Closable] = field(default_factory=list)
     #: the kinematic-only world of a ``kinematic`` skin emulator (joints set each cycle)
     kinematic_world: Any = None
     _closed: bool = False
@@ -99,7 +100,7 @@ class Components:
                 close()
 
 
-def build_components(cfg: SkindConfig, recorder: Any = None) -> Components:
+def build_components(cfg: SkindConfig, recorder: JointRecorder | None = None) -> Components:
     """Build every stage of the loop from ``cfg`` (the arm is created, not yet configured)."""
     r = cfg.robot
     kin = Kinematics(r.urdf, r.joints, r.tool.link, r.tool.xyz, r.tool.rpy)

@@ -1,19 +1,15 @@
-"""The daemon: builds every stage from the configuration and runs the fixed-rate loop.
+"""The daemon: modes, faults and lifecycle around the control cycle (:mod:`skind.runtime.cycle`).
 
-One cycle, in order (each step owned by one module)::
+Modes (:class:`~skind.runtime.ports.Mode`, published in ``state.mode``)::
 
-    arm.read(state)                 hal backend          joint state (rad, rad/s)
-    kin.update(q)                   skind.model.kinematics     placements + Jacobians
-    perception.update(t, kin)       skind.perception     CAN frames -> points (base frame)
-    commands from Zenoh             skind.api.server      goal / stop (queued by Zenoh threads)
-    tracker.update(p, R)            skind.control.tracking       task twist towards the goal
-    controller.compute(...)         skind.control        joint-velocity command
-    limiter.step(target)            skind.control.limiter        ruckig: velocity/acceleration/jerk
-    arm.write(cmd)                  hal backend
-    arm.advance(); skin emulator    hal (simulation only: the world moves one period)
-    telemetry.offer_*(...)          skind.api.server      copied out; sent by its own thread
+    idle/stopped --goal--> moving --within tolerance, settled--> reached --pushed off--> moving
+    any but fault --stop--> stopping --at rest--> stopped
+    moving/reached --a skin sensor unknown--> stopping (protective stop)
+    any --read/write failure--> fault --recover (backend's recovery, re-activation)--> idle
 
-The loop thread owns the mode; Zenoh threads only queue commands (a ``deque``) and read the mode.
+The loop thread owns the mode; the API's threads only queue commands (a ``deque``) and read the
+mode. Start: configure and activate the arm, hold it until every skin sensor has reported (at
+most ``SETTLE_S``), then open the API. End: a ruckig brake to rest, then deactivate.
 """
 
 from __future__ import annotations
@@ -33,15 +29,15 @@ from typing import Any
 import numpy as np
 
 from hal.interface import ArmBackend, ClockKind, HalStatus, JointState, Lifecycle
-from hal.jit import kernel
-from hal.types import FloatArray
 from skind.api.goals import Goal
 from skind.config import SkindConfig
-from skind.control.limiter import CommandMonitor, LimiterOutcome
-from skind.control.tracking import matrix_to_quat
+from skind.control.limiter import CommandMonitor
 from skind.errors import GoalError, SkindError
 from skind.runtime.builder import Components, attach_emulator, build_components
+from skind.runtime.cycle import ControlCycle, max_abs
+from skind.runtime.ports import JointRecorder, Mode
 from skind.runtime.sdnotify import Notifier
+from skind.runtime.status import StatusPrinter
 from skind.runtime.timing import CycleStats, HybridTimer
 
 log = logging.getLogger("skind")
@@ -49,17 +45,6 @@ log = logging.getLogger("skind")
 #: at start-up, the loop holds the arm up to this long (s, loop clock) for every skin sensor to
 #: report before it opens Zenoh: a client that sees the daemon alive can send a goal at once
 SETTLE_S = 1.0
-
-
-class Mode:
-    """The daemon's modes, as published in ``state.mode``."""
-
-    IDLE = "idle"
-    MOVING = "moving"
-    REACHED = "reached"
-    STOPPING = "stopping"
-    STOPPED = "stopped"
-    FAULT = "fault"
 
 
 @dataclass
@@ -70,8 +55,8 @@ class _Recovery:
     error: str | None = None
 
 
-class Daemon:
-    """The control daemon; also the DaemonPort that the Zenoh interface calls.
+class Daemon(ControlCycle):
+    """The control daemon; also the :class:`~skind.runtime.ports.DaemonPort` the API server calls.
 
     Args:
         cfg: validated configuration.
@@ -124,10 +109,10 @@ class Daemon:
         #: the Zenoh interface is open (run() opens it once the skin has reported)
         self.telemetry_open = False
 
-    # -- DaemonPort (called from Zenoh threads) ----------------------------------------------
+    # -- DaemonPort (called from the API server's threads) ----------------------------------
     @property
-    def mode(self) -> str:
-        """Current mode (see :class:`Mode`)."""
+    def mode(self) -> Mode:
+        """Current mode."""
         return self._mode
 
     def submit_goal(self, goal: Goal) -> None:
@@ -284,102 +269,6 @@ class Daemon:
         self._brake_to_rest(timer)
         arm.deactivate()
 
-    def cycle(self, late: float = 0.0) -> None:
-        """One control cycle (see the module docstring)."""
-        c = self.c
-        arm = self.arm
-        st = self.state
-        if self._mode == Mode.FAULT:
-            self._fault_cycle()
-            return
-        status = arm.read(st)
-        t0 = time.perf_counter()
-        if status is HalStatus.TIMEOUT:
-            self.read_timeouts += 1
-            return
-        if status is not HalStatus.OK:
-            self._enter_fault(arm.last_error or f"{arm.name}: {status.name}")
-            return
-        self.t = st.t
-        kin = c.kin
-        kin.update(st.q)
-        c.body.update(kin)  # capsules now: the self-filter and the controller share them
-        perception = c.perception
-        if perception is not None:
-            perception.update(st.t, kin)
-        self._take_commands()
-        self._control(st)
-        self.monitor.observe(c.limiter.velocity)
-        if arm.write(c.limiter.velocity) is not HalStatus.OK:
-            self._enter_fault(arm.last_error or f"{arm.name}: write failed")
-            return
-        self.stats.record(time.perf_counter() - t0, late)
-        arm.advance()
-        if c.emulator is not None:
-            if c.kinematic_world is not None:
-                c.kinematic_world.set_joints(st.q, st.dq)
-            c.emulator.tick(arm_time(arm, st))
-        if c.recorder is not None:
-            c.recorder.record_joints(st.t, st.q, st.dq)
-        self.cycles += 1
-        if self.cycles % self._state_every == 0:
-            self._offer_state()
-            self._offer_points()
-
-    # -- pieces of a cycle --------------------------------------------------------------------
-    def _take_commands(self) -> None:
-        cmds = self._commands
-        while cmds:
-            kind, goal = cmds.popleft()
-            if kind == "stop":
-                self.c.tracker.clear()
-                self.goal_id = None
-                self.stop_cause = "stop requested"
-                self._mode = Mode.STOPPING
-            elif goal is not None and self._mode != Mode.FAULT:
-                self.c.tracker.set_goal(goal.position, goal.orientation, goal.max_speed)
-                self.goal_id = goal.id
-                self.stop_cause = None
-                self._mode = Mode.MOVING
-
-    def _control(self, st: JointState) -> None:
-        c = self.c
-        mode = self._mode
-        perception = c.perception
-        if perception is not None and perception.n_unknown and mode in (Mode.MOVING, Mode.REACHED):
-            self.stop_cause = (
-                f"protective stop: {perception.n_unknown} skin sensors unknown "
-                "(stale, faulted or never received)"
-            )
-            self.c.tracker.clear()
-            mode = self._mode = Mode.STOPPING
-        if mode in (Mode.MOVING, Mode.REACHED):
-            p, R = c.kin.tool_pose()
-            tracker = c.tracker
-            c.task.xdot[:] = tracker.update(p, R)
-            c.task.use_orientation = tracker.has_orientation
-            out = self._target
-            result = c.controller.compute(c.kin, st.q, st.dq, c.task, c.cloud, out)
-            if result != c.ok_status:
-                self.controller_fallbacks += 1
-                out[:] = 0.0
-            outcome = c.limiter.step(out)
-            self._update_reached(st)
-        else:
-            outcome = c.limiter.stop()
-            if mode == Mode.STOPPING and c.limiter.at_rest():
-                self._mode = Mode.STOPPED
-        if outcome is LimiterOutcome.ERROR:
-            log.warning("limiter: %s", c.limiter.last_error)
-
-    def _update_reached(self, st: JointState) -> None:
-        tracker = self.c.tracker
-        settled = max_abs(st.dq) < self.cfg.controller.goal.settle_speed
-        if tracker.within_tolerance() and settled:
-            self._mode = Mode.REACHED
-        elif self._mode == Mode.REACHED and tracker.position_error > 2 * tracker.cfg.tolerance:
-            self._mode = Mode.MOVING
-
     def _enter_fault(self, why: str) -> None:
         self.fault = why
         self._mode = Mode.FAULT
@@ -438,38 +327,6 @@ class Daemon:
             self.cycle()
         self._offer_state()
 
-    def _offer_state(self) -> None:
-        tel = self.c.telemetry
-        if tel is None:
-            return
-        p, R = self.c.kin.tool_pose()
-        st = self.state
-        perception = self.c.perception
-        self.seq += 1
-        tel.offer_state(
-            t=st.t,
-            seq=self.seq,
-            mode=self._mode,
-            q=st.q,
-            dq=st.dq,
-            ee_position=p,
-            ee_orientation=matrix_to_quat(R),
-            goal_id=self.goal_id,
-            min_distance=self.c.controller.min_distance,
-            stale_sensors=0 if perception is None else perception.n_unknown,
-            fault=self.fault,
-            stop_cause=self.stop_cause if self._mode in (Mode.STOPPING, Mode.STOPPED) else None,
-        )
-
-    def _offer_points(self) -> None:
-        """Publish the cloud when new skin data was localized since the last publication."""
-        tel = self.c.telemetry
-        cloud = self.c.cloud
-        if tel is None or self.c.perception is None or cloud.t <= self._points_t:
-            return
-        self._points_t = cloud.t
-        tel.offer_points(cloud.t, cloud.valid_points, cloud.sensor_ids[: cloud.n])
-
     def _watchdog(self) -> None:
         interval = self.notifier.watchdog_interval
         if interval is None:
@@ -480,73 +337,10 @@ class Daemon:
             self.notifier.watchdog()
 
 
-@kernel
-def max_abs(x: FloatArray) -> float:
-    """``max(|x|)`` of a non-empty vector (NaN if it holds one), as ``np.max(np.abs(x))``."""
-    peak = abs(x[0])
-    for i in range(1, x.shape[0]):
-        a = abs(x[i])
-        if a > peak or a != a:
-            peak = a
-    return float(peak)
-
-
-def arm_time(arm: ArmBackend, st: JointState) -> float:
-    """The world's time after ``advance`` (s): one period after the state that was read."""
-    return st.t + arm.robot.period
-
-
-class StatusPrinter:
-    """Prints one status line per second from its own thread (never from the loop thread)."""
-
-    def __init__(self, daemon: Daemon, stream: Any = None, interval: float = 1.0) -> None:
-        self.daemon = daemon
-        self.stream = stream if stream is not None else sys.stdout
-        self.interval = interval
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="skind-status", daemon=True)
-        self._since = 0
-
-    def start(self) -> None:
-        """Start printing."""
-        self._thread.start()
-
-    def stop(self) -> None:
-        """Stop printing and print a last line."""
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
-        self.print_line()
-
-    def _run(self) -> None:
-        while not self._stop.wait(self.interval):
-            self.print_line()
-
-    def print_line(self) -> None:
-        """One line: time, mode, EE position, loop p50/p99, overruns."""
-        d = self.daemon
-        comp, _, self._since = d.stats.window(self._since)
-        p50, p99, _ = CycleStats.percentiles_us(comp)
-        p, _ = d.c.kin.tool_pose()
-        extra = ""
-        if d.c.perception is not None:
-            extra = f" points={d.c.cloud.n} unknown={d.c.perception.n_unknown}"
-        md = d.c.controller.min_distance
-        if md is not None:
-            extra += f" min_dist={md:.3f}m"
-        cause = f" ({d.fault or d.stop_cause})" if d.mode in (Mode.FAULT, Mode.STOPPED) else ""
-        print(
-            f"t={d.t:8.3f}s mode={d.mode}{cause} ee=({p[0]:+.3f},{p[1]:+.3f},{p[2]:+.3f}) "
-            f"loop p50={p50:.0f}us p99={p99:.0f}us overruns={d.stats.overruns}{extra}",
-            file=self.stream,
-            flush=True,
-        )
-
-
 def run_daemon(
     cfg: SkindConfig,
     duration: float | None = None,
-    recorder: Any = None,
+    recorder: JointRecorder | None = None,
     status_lines: bool = True,
 ) -> int:
     """Run the daemon until SIGINT/SIGTERM or ``duration`` (s); brake, close, return 0."""

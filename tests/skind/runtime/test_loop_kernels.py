@@ -17,7 +17,7 @@ from skind.config import (
 from skind.control.limiter import CommandMonitor, Limiter
 from skind.control.tracking import GoalTracker, quat_to_matrix
 from skind.model.kinematics import Kinematics
-from skind.runtime.daemon import max_abs
+from skind.runtime.cycle import max_abs
 
 T = 0.001
 
