@@ -18,7 +18,14 @@ ruckig = pytest.importorskip("ruckig")
 
 from hal.backends.franka import LINK_RECHECK_S, LINK_SETTLE_S, FrankaArm  # noqa: E402
 from hal.errors import HardwareInitError  # noqa: E402
-from hal.interface import HalStatus, JointState, Lifecycle, RobotSpec  # noqa: E402
+from hal.interface import (  # noqa: E402
+    ArmBackend,
+    ClockKind,
+    HalStatus,
+    JointState,
+    Lifecycle,
+    RobotSpec,
+)
 from tests.franka_sim import (  # noqa: E402
     FR3_DDDQ_MAX,
     FR3_DDQ_MAX,
@@ -32,6 +39,7 @@ from tests.franka_sim import (  # noqa: E402
     franky_sim_server,
     unused_loopback_ip,
 )
+from tests.hal.backends.contract import ArmBackendContract  # noqa: E402
 
 pytestmark = [
     pytest.mark.franka,
@@ -150,6 +158,26 @@ def run_motion(
             integral += v[0] * DT
             assert len(statuses) < 20000
     return statuses, integral
+
+
+@pytest.fixture(scope="class")
+def contract_sim() -> Iterator[FrankySim]:
+    """One franky-sim for the contract's tests (each connects and disconnects anew)."""
+    with franky_sim_server() as s:
+        yield s
+
+
+class TestFrankaContract(ArmBackendContract):
+    name = "franka"
+    clock = ClockKind.HAL
+
+    @pytest.fixture
+    def arm(self, contract_sim: FrankySim) -> Iterator[ArmBackend]:
+        a = FrankaArm(fr3_spec(), ip=contract_sim.ip, realtime="ignore")
+        try:
+            yield a
+        finally:
+            a.shutdown()
 
 
 def test_missing_pylibfranka_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:

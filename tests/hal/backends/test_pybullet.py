@@ -1,14 +1,34 @@
-"""The ``pybullet`` backend: the command takes effect with the physics step; failures fault."""
+"""The ``pybullet`` backend: the contract; the command takes effect with the physics step."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 import pybullet as pb
+import pytest
 
 from hal.backends.pybullet_arm import PybulletArm
-from hal.interface import HalStatus, JointState
+from hal.interface import ArmBackend, ClockKind, HalStatus, JointState
 from skind.config import load_config
-from skind.runtime.builder import make_arm
+from skind.runtime.builder import make_arm, robot_spec
+from tests.hal.backends.contract import ArmBackendContract
+
+
+class TestPybulletContract(ArmBackendContract):
+    name = "pybullet"
+    clock = ClockKind.SIM
+    simulated = True
+    #: a command written while inactive is latched (the daemon never writes then)
+    write_inactive = HalStatus.OK
+
+    @pytest.fixture
+    def arm(self) -> Iterator[ArmBackend]:
+        a = PybulletArm(robot_spec(load_config()), pacing="lockstep")
+        try:
+            yield a
+        finally:
+            a.shutdown()
 
 
 def _arm() -> PybulletArm:

@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,7 +16,7 @@ import pytest
 
 from hal.backends.replay import END_OF_RECORDING, ReplayArm, load_session
 from hal.errors import HardwareInitError
-from hal.interface import HalStatus, JointState, RobotSpec
+from hal.interface import ArmBackend, ClockKind, HalStatus, JointState, RobotSpec
 from hal.registry import backend_class
 from hal.sim.emulator import SkinEmulator, open_emulator_buses
 from hal.sim.world import SimWorld
@@ -32,6 +33,7 @@ from skind.perception.layout import SkinConfig, emulated_units, resolve_layout, 
 from skind.perception.localizer import SkinPerception
 from skind.tools.recording import Recorder
 from skind.types import ObstacleCloud
+from tests.hal.backends.contract import ArmBackendContract
 from tests.support import DATA, JOINTS, ROOT, URDF, unique_channels
 
 SPEC = RobotSpec(
@@ -234,6 +236,27 @@ def _toml_value(v: object) -> str:
 def _toml_table(d: dict[str, object]) -> str:
     """The body of a TOML table: one ``key = value`` line per non-None entry."""
     return "\n".join(f"{k} = {_toml_value(v)}" for k, v in d.items() if v is not None)
+
+
+class TestReplayContract(ArmBackendContract):
+    name = "replay"
+    clock = ClockKind.SIM
+    #: nothing loaded: the recording is over before it began
+    read_unconfigured = HalStatus.DISCONNECTED
+    #: commands are accepted and ignored
+    write_inactive = HalStatus.OK
+    #: the loaded samples stay readable (the buses are closed)
+    read_finalized = HalStatus.OK
+
+    @pytest.fixture
+    def arm(self, tag: str) -> Iterator[ArmBackend]:
+        doc = load_session(DATA / "skin_sphere_silent")
+        channels = {b["name"]: f"{b['channel']}-{tag}" for b in doc["buses"]}
+        a = ReplayArm(SPEC, str(DATA / "skin_sphere_silent"), channels=channels)
+        try:
+            yield a
+        finally:
+            a.shutdown()
 
 
 def test_replay_backend_is_registered_and_checks_its_input(tmp_path: Path) -> None:
