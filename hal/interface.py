@@ -8,6 +8,11 @@ Lifecycle (ros2_control style)::
 ``configure``/``activate`` may raise :class:`HardwareInitError`; inside the loop ``read`` and
 ``write`` never raise: they return a :class:`HalStatus` and keep the error text in
 ``last_error``. All quantities are SI (rad, rad/s, N·m, s) in joint order 1..n.
+
+A backend builds itself from its configuration table (:attr:`ArmBackend.options`,
+:meth:`ArmBackend.from_options`) and declares its optional capabilities by overriding the
+defaults: :attr:`ArmBackend.world` (a simulated world), :meth:`ArmBackend.poll_reconnect`
+(background reconnection), :meth:`ArmBackend.recover`, :meth:`ArmBackend.advance`.
 """
 
 from __future__ import annotations

@@ -1,1 +1,1 @@
-"""HAL backends, imported lazily through hal.registry."""
+"""HAL backends, imported lazily through hal.registry; their options in hal.backends.options."""

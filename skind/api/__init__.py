@@ -1,1 +1,1 @@
-"""The Zenoh API: the daemon's server, goal parsing, and the client library."""
+"""The Zenoh API: the daemon's server, its keys, session and payloads, goal parsing, clients."""
