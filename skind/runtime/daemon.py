@@ -269,6 +269,7 @@ class Daemon(ControlCycle):
         self._brake_to_rest(timer)
         arm.deactivate()
 
+    # -- faults --------------------------------------------------------------------------------
     def _enter_fault(self, why: str) -> None:
         self.fault = why
         self._mode = Mode.FAULT
