@@ -18,10 +18,12 @@ from pydantic import (
     PrivateAttr,
     SerializationInfo,
     SerializerFunctionWrapHandler,
+    ValidationError,
     create_model,
     model_serializer,
     model_validator,
 )
+from pydantic_core import PydanticCustomError
 
 from hal.backends.options import FrankaOptions, PybulletOptions, ReplayOptions
 from hal.errors import HalError
@@ -66,8 +68,11 @@ class HalConfig(Model):
             return handler(data)
         try:
             model = backend_options(name)
-        except HalError as exc:
-            raise ValueError(str(exc)) from None
+        except HalError as exc:  # located at hal.backend
+            error = PydanticCustomError("backend_options", "{reason}", {"reason": str(exc)})
+            raise ValidationError.from_exception_data(
+                cls.__name__, [{"type": error, "loc": ("backend",), "input": name}]
+            ) from None
         hal = handler({k: v for k, v in data.items() if k != name})
         table = _table_model(name, model).model_validate({name: data.get(name, {})})
         hal._plugin = table.options

@@ -138,3 +138,17 @@ def test_validating_a_config_imports_neither_pybullet_nor_pylibfranka() -> None:
         [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True
     )
     assert out.stdout.strip() == "[]"
+
+
+def test_a_plugin_that_cannot_be_imported_is_a_config_error(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    ep = EntryPoint(name="broken", value="no_such_module_here:Arm", group=registry.GROUP)
+    monkeypatch.setattr(registry, "entry_points", lambda group: [ep])
+    with pytest.raises(ConfigError) as info:
+        parse_config({"hal": {"backend": "broken"}}, "b.toml")
+    assert info.value.key == "hal.backend"
+    assert info.value.problem == (
+        "HAL backend 'broken' needs a package that is not installed: "
+        "No module named 'no_such_module_here' (got 'broken')"
+    )
