@@ -1,10 +1,10 @@
 """One contract for every ArmBackend, re-run per backend (the ``Test*Contract`` subclasses).
 
 A subclass provides the ``arm`` fixture (a new, unconfigured backend; the fixture shuts it
-down) and declares where its backend differs within the contract: the statuses of a ``read``
-before ``configure``, a ``write`` before ``activate`` and a ``read`` after ``shutdown``.
-Whatever the status, ``read`` and ``write`` never raise, and a status other than OK comes with
-the reason in ``last_error``.
+down) and declares where its backend differs within the contract: the statuses of a ``read`` or
+a ``write`` before ``configure``, of a ``write`` before ``activate`` and of a ``read`` after
+``shutdown``. Whatever the status, ``read`` and ``write`` never raise, and a status other than
+OK comes with the reason in ``last_error``.
 """
 
 from __future__ import annotations
@@ -31,6 +31,8 @@ class ArmBackendContract:
     simulated: ClassVar[bool] = False
     #: status of ``read`` before ``configure``.
     read_unconfigured: ClassVar[HalStatus] = HalStatus.ERROR
+    #: status of ``write`` before ``configure``.
+    write_unconfigured: ClassVar[HalStatus] = HalStatus.ERROR
     #: status of ``write`` while configured but not active.
     write_inactive: ClassVar[HalStatus] = HalStatus.ERROR
     #: status of ``read`` after ``shutdown``.
@@ -100,6 +102,7 @@ class ArmBackendContract:
         self.check_state(arm, st)
         arm.deactivate()
         assert arm.lifecycle is Lifecycle.INACTIVE
+        self.check_status(arm, arm.read(st), HalStatus.OK)  # the state stays readable
         arm.deactivate()
         assert arm.lifecycle is Lifecycle.INACTIVE
         arm.activate()  # re-activation after a deactivate (what recovery does)
@@ -119,6 +122,7 @@ class ArmBackendContract:
         st = JointState.zeros(arm.n_dof)
         zero = np.zeros(arm.n_dof)
         self.check_status(arm, arm.read(st), self.read_unconfigured)
+        self.check_status(arm, arm.write(zero), self.write_unconfigured)
         arm.configure()
         self.check_status(arm, arm.write(zero), self.write_inactive)
         arm.shutdown()

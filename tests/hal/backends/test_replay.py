@@ -243,7 +243,8 @@ class TestReplayContract(ArmBackendContract):
     clock = ClockKind.SIM
     #: nothing loaded: the recording is over before it began
     read_unconfigured = HalStatus.DISCONNECTED
-    #: commands are accepted and ignored
+    #: commands are accepted and ignored, in any state
+    write_unconfigured = HalStatus.OK
     write_inactive = HalStatus.OK
     #: the loaded samples stay readable (the buses are closed)
     read_finalized = HalStatus.OK
