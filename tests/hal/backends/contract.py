@@ -20,6 +20,11 @@ from hal.interface import ArmBackend, ClockKind, HalStatus, JointState, Lifecycl
 from hal.registry import backend_class, backend_options
 
 
+def lifecycle(arm: ArmBackend) -> Lifecycle:
+    """The backend's lifecycle state, read afresh (each call may change it)."""
+    return arm.lifecycle
+
+
 class ArmBackendContract:
     """The lifecycle, statuses, capabilities and error behaviour every backend shares."""
 
@@ -66,14 +71,14 @@ class ArmBackendContract:
         assert backend_class(self.name) is type(arm)
         assert type(arm).options is backend_options(self.name)
         assert arm.clock is self.clock
-        assert arm.lifecycle is Lifecycle.UNCONFIGURED and arm.last_error is None
+        assert lifecycle(arm) is Lifecycle.UNCONFIGURED and arm.last_error is None
         assert arm.n_dof == len(arm.robot.joints)
 
     def test_refuses_out_of_order_lifecycle_calls(self, arm: ArmBackend) -> None:
         with pytest.raises(HardwareInitError, match=r"activate\(\) in state unconfigured"):
             arm.activate()
         arm.deactivate()  # nothing to stop: a no-op
-        assert arm.lifecycle is Lifecycle.UNCONFIGURED
+        assert lifecycle(arm) is Lifecycle.UNCONFIGURED
         arm.configure()
         with pytest.raises(HardwareInitError, match=r"configure\(\) in state inactive"):
             arm.configure()
@@ -84,16 +89,16 @@ class ArmBackendContract:
         for call in (arm.configure, arm.activate):
             with pytest.raises(HardwareInitError, match="in state finalized"):
                 call()
-        assert arm.lifecycle is Lifecycle.FINALIZED
+        assert lifecycle(arm) is Lifecycle.FINALIZED
 
     def test_full_lifecycle_with_reads_and_writes(self, arm: ArmBackend) -> None:
         st = JointState.zeros(arm.n_dof)
         arm.configure()
-        assert arm.lifecycle is Lifecycle.INACTIVE
+        assert lifecycle(arm) is Lifecycle.INACTIVE
         self.check_status(arm, arm.read(st), HalStatus.OK)
         self.check_state(arm, st)
         arm.activate()
-        assert arm.lifecycle is Lifecycle.ACTIVE
+        assert lifecycle(arm) is Lifecycle.ACTIVE
         zero = np.zeros(arm.n_dof)
         for _ in range(5):
             self.check_status(arm, arm.read(st), HalStatus.OK)
@@ -101,22 +106,22 @@ class ArmBackendContract:
             arm.advance()
         self.check_state(arm, st)
         arm.deactivate()
-        assert arm.lifecycle is Lifecycle.INACTIVE
+        assert lifecycle(arm) is Lifecycle.INACTIVE
         self.check_status(arm, arm.read(st), HalStatus.OK)  # the state stays readable
         arm.deactivate()
-        assert arm.lifecycle is Lifecycle.INACTIVE
+        assert lifecycle(arm) is Lifecycle.INACTIVE
         arm.activate()  # re-activation after a deactivate (what recovery does)
         self.check_status(arm, arm.read(st), HalStatus.OK)
         self.check_status(arm, arm.write(zero), HalStatus.OK)
         arm.shutdown()
-        assert arm.lifecycle is Lifecycle.FINALIZED
+        assert lifecycle(arm) is Lifecycle.FINALIZED
         arm.shutdown()  # idempotent
-        assert arm.lifecycle is Lifecycle.FINALIZED
+        assert lifecycle(arm) is Lifecycle.FINALIZED
 
     def test_shutdown_from_any_state_is_idempotent(self, arm: ArmBackend) -> None:
         arm.shutdown()
         arm.shutdown()
-        assert arm.lifecycle is Lifecycle.FINALIZED
+        assert lifecycle(arm) is Lifecycle.FINALIZED
 
     def test_read_and_write_out_of_order_never_raise(self, arm: ArmBackend) -> None:
         st = JointState.zeros(arm.n_dof)

@@ -54,6 +54,11 @@ class FlakyArm(ArmBackend):
         return not self.link_down
 
 
+def mode(d: Daemon) -> Mode:
+    """The daemon's mode, read afresh (each cycle may change it)."""
+    return d.mode
+
+
 @pytest.fixture
 def daemon() -> Iterator[Daemon]:
     cfg = parse_config({"hal": {"skin_emulator": "off"}})
@@ -74,10 +79,10 @@ def test_the_fault_cycle_polls_the_backends_reconnection_until_recovered(daemon:
     d.start()
     for _ in range(3):
         d.cycle()
-    assert d.mode is Mode.IDLE and arm.polls == 0
+    assert mode(d) is Mode.IDLE and arm.polls == 0
     arm.link_down = True
     d.cycle()
-    assert d.mode is Mode.FAULT and d.fault == "flaky: link lost"
+    assert mode(d) is Mode.FAULT and d.fault == "flaky: link lost"
     for _ in range(4):
         d.cycle()
     assert arm.polls == 4  # once per fault cycle
@@ -90,7 +95,7 @@ def test_the_fault_cycle_polls_the_backends_reconnection_until_recovered(daemon:
         d.cycle()  # the loop thread re-activates the arm when the request arrives
         cycles += 1
     worker.join()
-    assert result == ["idle"] and d.mode is Mode.IDLE and d.fault is None
+    assert result == ["idle"] and mode(d) is Mode.IDLE and d.fault is None
     polls = arm.polls
     d.cycle()
     assert arm.polls == polls  # no polling outside fault
