@@ -60,7 +60,7 @@ def make_arm(cfg: SkindConfig) -> ArmBackend:
         HardwareInitError: its package is missing or it refuses its options.
     """
     cls = backend_class(cfg.hal.backend)
-    # a backend that plays skin frames sends each bus's on the channel the skin listens on
+    # a backend that plays skin frames sends each bus's frames where the skin listens for them
     channels = {b.name: b.channel for b in cfg.skin.buses}
     return cls.from_options(robot_spec(cfg), cfg.hal.options, skin_channels=channels)
 
