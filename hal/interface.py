@@ -8,18 +8,29 @@ Lifecycle (ros2_control style)::
 ``configure``/``activate`` may raise :class:`HardwareInitError`; inside the loop ``read`` and
 ``write`` never raise: they return a :class:`HalStatus` and keep the error text in
 ``last_error``. All quantities are SI (rad, rad/s, N·m, s) in joint order 1..n.
+
+A backend builds itself from its configuration table (:attr:`ArmBackend.options`,
+:meth:`ArmBackend.from_options`) and declares its optional capabilities by overriding the
+defaults: :attr:`ArmBackend.world` (a simulated world), :meth:`ArmBackend.poll_reconnect`
+(background reconnection), :meth:`ArmBackend.recover`, :meth:`ArmBackend.advance`.
 """
 
 from __future__ import annotations
 
 import enum
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, ClassVar, Self
 
 import numpy as np
 
 from hal.errors import HardwareInitError
+from hal.options import BackendOptions, expect_options
 from hal.types import FloatArray
+
+if TYPE_CHECKING:  # the simulator's type only: this module never imports pybullet
+    from hal.sim.world import SimWorld
 
 
 class HalStatus(enum.IntEnum):
@@ -110,12 +121,38 @@ class ArmBackend(ABC):
     name: str = "abstract"
     #: who paces the loop when this backend runs.
     clock: ClockKind = ClockKind.HOST
+    #: the model of this backend's ``[hal.<name>]`` table (see :mod:`hal.options`).
+    options: ClassVar[type[BackendOptions]] = BackendOptions
 
     def __init__(self, robot: RobotSpec) -> None:
         self.robot = robot
         self.n_dof = len(robot.joints)
         self.lifecycle = Lifecycle.UNCONFIGURED
         self.last_error: str | None = None
+
+    @classmethod
+    def from_options(
+        cls,
+        robot: RobotSpec,
+        options: BackendOptions,
+        *,
+        skin_channels: Mapping[str, str] | None = None,
+    ) -> Self:
+        """Build the backend (not yet configured) from its validated options table.
+
+        The default passes the options' fields to the constructor as keyword arguments, which
+        suits a backend whose constructor takes exactly its options.
+
+        Args:
+            robot: the arm.
+            options: an instance of :attr:`options`.
+            skin_channels: skin bus name -> the channel the configured skin listens on (a
+                backend that plays skin frames sends them there).
+
+        Raises:
+            HardwareInitError: ``options`` is not this backend's model, or is refused.
+        """
+        return cls(robot, **dict(expect_options(options, cls.options, cls.name)))
 
     # -- lifecycle ---------------------------------------------------------------------------
     def configure(self) -> None:
@@ -157,6 +194,30 @@ class ArmBackend(ABC):
     def diagnostics(self) -> dict[str, float | int | str | None]:
         """Backend-specific figures for the diagnostics publication (called off the hot path)."""
         return {}
+
+    # -- capabilities (defaults for backends without them) ---------------------------------
+    @property
+    def world(self) -> SimWorld | None:
+        """The simulated world the arm moves in, or None (real hardware, replay).
+
+        A simulating backend overrides this; the emulated skin ray-casts in that world.
+        """
+        return None
+
+    def poll_reconnect(self, now: float | None = None) -> bool:
+        """Background reconnection while in fault; cheap when nothing is due.
+
+        A backend whose link can drop (e.g. the robot's network) overrides this to reconnect
+        with backoff; the fault still needs an operator's ``recover``. The default has no link
+        to lose and does nothing.
+
+        Args:
+            now: current time on ``time.monotonic``'s clock (s); None reads it.
+
+        Returns:
+            True if the backend is connected.
+        """
+        return True
 
     # -- hooks -------------------------------------------------------------------------------
     @abstractmethod

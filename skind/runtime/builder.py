@@ -27,6 +27,7 @@ from skind.model.kinematics import Kinematics, resolve_urdf
 from skind.perception.layout import ResolvedLayout, make_emulator, resolve_layout
 from skind.perception.localizer import SkinPerception
 from skind.perception.self_filter import layout_self_filter
+from skind.runtime.ports import ApiServer, Closable, JointRecorder, Perception
 from skind.types import ObstacleCloud
 
 if TYPE_CHECKING:
@@ -52,28 +53,16 @@ def robot_spec(cfg: SkindConfig) -> RobotSpec:
 
 
 def make_arm(cfg: SkindConfig) -> ArmBackend:
-    """Instantiate (not configure) the configured HAL backend."""
-    spec = robot_spec(cfg)
-    name = cfg.hal.backend
-    cls = backend_class(name)
-    if name == "pybullet":
-        pb = cfg.hal.pybullet
-        return cls(spec, pacing=pb.pacing, gui=pb.gui, max_force=pb.max_force)  # type: ignore[call-arg]
-    if name == "franka":
-        fr = cfg.hal.franka
-        return cls(  # type: ignore[call-arg]
-            spec,
-            ip=fr.ip,
-            realtime=fr.realtime,
-            reconnect_backoff=fr.reconnect_backoff,
-            reconnect_backoff_max=fr.reconnect_backoff_max,
-            cutoff_frequency=fr.cutoff_frequency,
-        )
-    if name == "replay":
-        # each recorded bus is replayed on the channel the configuration's skin listens on
-        channels = {b.name: b.channel for b in cfg.skin.buses}
-        return cls(spec, path=cfg.hal.replay.path, channels=channels)  # type: ignore[call-arg]
-    return cls(spec)
+    """Instantiate (not configure) the configured HAL backend from its ``[hal.<name>]`` options.
+
+    Raises:
+        UnknownBackendError: no backend of that name.
+        HardwareInitError: its package is missing or it refuses its options.
+    """
+    cls = backend_class(cfg.hal.backend)
+    # a backend that plays skin frames sends each bus's frames where the skin listens for them
+    channels = {b.name: b.channel for b in cfg.skin.buses}
+    return cls.from_options(robot_spec(cfg), cfg.hal.options, skin_channels=channels)
 
 
 @dataclass
@@ -90,11 +79,11 @@ class Components:
     cloud: ObstacleCloud
     body: BodyModel
     layout: ResolvedLayout | None = None
-    perception: Any = None
+    perception: Perception | None = None
     emulator: Any = None
-    telemetry: Any = None
-    recorder: Any = None
-    extras: list[Any] = field(default_factory=list)
+    telemetry: ApiServer | None = None
+    recorder: JointRecorder | None = None
+    extras: list[Closable] = field(default_factory=list)
     #: the kinematic-only world of a ``kinematic`` skin emulator (joints set each cycle)
     kinematic_world: Any = None
     _closed: bool = False
@@ -111,7 +100,7 @@ class Components:
                 close()
 
 
-def build_components(cfg: SkindConfig, recorder: Any = None) -> Components:
+def build_components(cfg: SkindConfig, recorder: JointRecorder | None = None) -> Components:
     """Build every stage of the loop from ``cfg`` (the arm is created, not yet configured)."""
     r = cfg.robot
     kin = Kinematics(r.urdf, r.joints, r.tool.link, r.tool.xyz, r.tool.rpy)
