@@ -19,6 +19,7 @@ import numpy as np
 
 from hal.jit import kernel
 from hal.types import FloatArray
+from skind.model.linalg import lu_solve
 
 #: damping floor: keeps ``J J^T + lambda I`` invertible at an exact singularity when lambda0 = 0,
 #: small enough that the null-space leakage ``|J N qdot0|`` stays far below 1e-9.
@@ -98,8 +99,8 @@ def solve_damped(
 
     ``A`` (m, m) and ``r`` (m,) are scratch. Returns (the result is finite, manipulability
     ``sqrt(det(J J^T))``, lambda). The 3x3 system (position task) is solved with the symmetric
-    adjugate; larger ones by Gaussian elimination with partial pivoting (LAPACK's ``gesv``),
-    whose pivots also give the determinant; an exactly singular matrix fails.
+    adjugate; larger ones by :func:`~skind.model.linalg.lu_solve`, whose pivots also give the
+    determinant; an exactly singular matrix fails.
     """
     m, n = J.shape
     for i in range(m):
@@ -131,7 +132,8 @@ def solve_damped(
         r[1] = (c01 * r0 + c11 * r1 + c12 * r2) * inv
         r[2] = (c02 * r0 + c12 * r1 + c22 * r2) * inv
     else:
-        det = _lu_det(A)  # A = J J^T, overwritten by its factors
+        R = r.reshape((m, 1))
+        _, det = lu_solve(A, R[:, :0])  # det(J J^T); A is overwritten by its factors
         if det < 0.0:
             det = 0.0
         w = math.sqrt(det)
@@ -143,7 +145,7 @@ def solve_damped(
                     acc += J[i, c] * J[k, c]
                 A[i, k] = acc
             A[i, i] += lam
-        if not _lu_solve(A, r):
+        if not lu_solve(A, R)[0]:
             return False, w, lam
     total = 0.0
     for c in range(n):
@@ -153,60 +155,6 @@ def solve_damped(
         out[c] = acc + q_null[c]
         total += out[c]
     return math.isfinite(total), w, lam
-
-
-@kernel
-def _lu_det(A: FloatArray) -> float:
-    """Determinant of ``A`` by elimination with partial pivoting (``A`` is overwritten)."""
-    m = A.shape[0]
-    det = 1.0
-    for k in range(m):
-        p = k
-        for i in range(k + 1, m):
-            if abs(A[i, k]) > abs(A[p, k]):
-                p = i
-        if p != k:
-            det = -det
-            for c in range(m):
-                A[k, c], A[p, c] = A[p, c], A[k, c]
-        piv = A[k, k]
-        det *= piv
-        if piv == 0.0:
-            return 0.0
-        for i in range(k + 1, m):
-            f = A[i, k] / piv
-            for c in range(k + 1, m):
-                A[i, c] -= f * A[k, c]
-    return det
-
-
-@kernel
-def _lu_solve(A: FloatArray, r: FloatArray) -> bool:
-    """``r = A^-1 r`` by elimination with partial pivoting; False if ``A`` is singular."""
-    m = A.shape[0]
-    for k in range(m):
-        p = k
-        for i in range(k + 1, m):
-            if abs(A[i, k]) > abs(A[p, k]):
-                p = i
-        if p != k:
-            for c in range(m):
-                A[k, c], A[p, c] = A[p, c], A[k, c]
-            r[k], r[p] = r[p], r[k]
-        piv = A[k, k]
-        if piv == 0.0:
-            return False
-        for i in range(k + 1, m):
-            f = A[i, k] / piv
-            for c in range(k + 1, m):
-                A[i, c] -= f * A[k, c]
-            r[i] -= f * r[k]
-    for k in range(m - 1, -1, -1):
-        acc = r[k]
-        for c in range(k + 1, m):
-            acc -= A[k, c] * r[c]
-        r[k] = acc / A[k, k]
-    return True
 
 
 @kernel
@@ -404,7 +352,7 @@ def _sns_parts(
                 acc += (J[i, c] * W[c]) * (J[k, c] * W[c])
             A[i, k] = acc
         A[i, i] += damping
-    if not _lu_solve2(A, R):
+    if not lu_solve(A, R)[0]:
         return False
     for c in range(n):
         p0 = 0.0
@@ -415,38 +363,6 @@ def _sns_parts(
             p1 += jw * R[i, 1]
         a[c] = p0
         b[c] = qn[c] - p1
-    return True
-
-
-@kernel
-def _lu_solve2(A: FloatArray, R: FloatArray) -> bool:
-    """``R = A^-1 R`` (two columns) by elimination with partial pivoting; False if singular."""
-    m = A.shape[0]
-    for k in range(m):
-        p = k
-        for i in range(k + 1, m):
-            if abs(A[i, k]) > abs(A[p, k]):
-                p = i
-        if p != k:
-            for c in range(m):
-                A[k, c], A[p, c] = A[p, c], A[k, c]
-            for c in range(2):
-                R[k, c], R[p, c] = R[p, c], R[k, c]
-        piv = A[k, k]
-        if piv == 0.0:
-            return False
-        for i in range(k + 1, m):
-            f = A[i, k] / piv
-            for c in range(k + 1, m):
-                A[i, c] -= f * A[k, c]
-            for c in range(2):
-                R[i, c] -= f * R[k, c]
-    for k in range(m - 1, -1, -1):
-        for c in range(2):
-            acc = R[k, c]
-            for i in range(k + 1, m):
-                acc -= A[k, i] * R[i, c]
-            R[k, c] = acc / A[k, k]
     return True
 
 
