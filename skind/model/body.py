@@ -21,7 +21,6 @@ the envelope theorem this row is exactly ``-dd/dq``. All arrays are base frame, 
 
 from __future__ import annotations
 
-import ctypes
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -31,10 +30,7 @@ import numpy as np
 from hal.jit import kernel
 from hal.types import BoolArray, FloatArray, IntArray
 from skind.config.control import BodyConfig
-from skind.model.kinematics import Kinematics
-
-#: doubles per pinocchio SE3 in ``data.oMi``: a column-major 3x3 rotation, then the translation.
-_SE3_DOUBLES = 12
+from skind.model.kinematics import SE3_DOUBLES, Kinematics, placement_view
 
 
 @dataclass
@@ -536,32 +532,21 @@ class BodyModel:
     def _bind(self, kin: Kinematics) -> None:
         """Attach to ``kin.data``: live views of its joint placements and joint Jacobians.
 
-        pinocchio keeps ``data.oMi`` as one contiguous vector of SE3 (12 doubles each); when the
-        element addresses confirm that layout the placements are read through a single strided
-        view, else one element at a time.
+        The placements are read through :func:`~skind.model.kinematics.placement_view`, or
+        copied one element at a time where pinocchio's layout is not confirmed.
         """
         data = kin.data
         self._data: Any = data
         self.joint_jacobians: FloatArray = data.J
-        rots = [data.oMi[j].rotation for j in range(self._njoints)]
-        poss = [data.oMi[j].translation for j in range(self._njoints)]
-        base = int(rots[0].__array_interface__["data"][0])
-        step = _SE3_DOUBLES * 8
-        contiguous = all(
-            int(r.__array_interface__["data"][0]) == base + step * j
-            and int(p.__array_interface__["data"][0]) == base + step * j + 72
-            and r.flags.f_contiguous
-            for j, (r, p) in enumerate(zip(rots, poss, strict=True))
-        )
+        view = placement_view(data.oMi)
         self._views: list[tuple[FloatArray, FloatArray]] | None = None
-        if contiguous:
-            ptr = ctypes.cast(base, ctypes.POINTER(ctypes.c_double))
-            self._placements: FloatArray = np.ctypeslib.as_array(
-                ptr, shape=(self._njoints, _SE3_DOUBLES)
-            )
+        if view is not None:
+            self._placements: FloatArray = view
         else:
-            self._placements = np.zeros((self._njoints, _SE3_DOUBLES))
-            self._views = list(zip(rots, poss, strict=True))
+            self._placements = np.zeros((self._njoints, SE3_DOUBLES))
+            self._views = [
+                (data.oMi[j].rotation, data.oMi[j].translation) for j in range(self._njoints)
+            ]
 
     def update(self, kin: Kinematics) -> None:
         """Recompute the capsules in the base frame from ``kin`` (after ``kin.update``).

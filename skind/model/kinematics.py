@@ -5,20 +5,27 @@ Frames: everything is expressed in the robot's base frame (``panda_link0``). Jac
 point) in base-frame axes, angular rows the angular velocity (rad/s) in base-frame axes.
 
 Call :meth:`Kinematics.update` once per cycle with the measured joints; every query after it
-reuses the computed placements and joint Jacobians (no second pass over the tree).
+reuses the computed placements and joint Jacobians (no second pass over the tree). Kernels read
+the placements in place through :func:`placement_view`, one zero-copy array per vector of SE3.
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from numpy.lib.stride_tricks import as_strided
 
 from hal.types import FloatArray
 
 _WORLD_ALIGNED = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+#: doubles per pinocchio SE3 in a placement vector: a column-major 3x3 rotation, then the
+#: translation (a row of :func:`placement_view`).
+SE3_DOUBLES = 12
 
 
 def resolve_urdf(urdf: str) -> str:
@@ -28,6 +35,33 @@ def resolve_urdf(urdf: str) -> str:
 
         return os.path.join(pybullet_data.getDataPath(), urdf.split(":", 1)[1])
     return os.path.abspath(os.path.expanduser(urdf))
+
+
+def placement_view(placements: Any) -> FloatArray | None:
+    """A zero-copy (n, 12) view of a pinocchio vector of SE3 (``data.oMi``, ``data.oMf``).
+
+    Row k is placement k: its rotation column-major (``R[r, c]`` at ``3 c + r``), then its
+    translation (m). pinocchio keeps such a vector as one contiguous block of SE3 that never
+    moves, so the view follows every later update. None when the element addresses do not
+    confirm that layout; then read the elements one by one.
+    """
+    n = len(placements)
+    if n == 0:
+        return None
+    rots = [placements[k].rotation for k in range(n)]
+    poss = [placements[k].translation for k in range(n)]
+    base = int(rots[0].__array_interface__["data"][0])
+    step = SE3_DOUBLES * 8
+    contiguous = all(
+        r.dtype == np.float64
+        and r.flags.f_contiguous
+        and int(r.__array_interface__["data"][0]) == base + step * k
+        and int(p.__array_interface__["data"][0]) == base + step * k + 72
+        for k, (r, p) in enumerate(zip(rots, poss, strict=True))
+    )
+    if not contiguous:
+        return None
+    return np.asarray(as_strided(rots[0], shape=(n, SE3_DOUBLES), strides=(step, 8)))
 
 
 def rpy_matrix(rpy: Sequence[float]) -> FloatArray:
@@ -88,7 +122,7 @@ class Kinematics:
         self.q = np.zeros(self.nq)
         self._J6 = np.zeros((6, self.nq))
         self._tool_pose: tuple[FloatArray, FloatArray] | None = None
-        self._tool_pose_of: object = None  # the data object the cached pose views point into
+        self._tool_pose_of: object = None  # the data object _tool_pose was made for
         self.update(self.q)
 
     # -- per-cycle -------------------------------------------------------------------------
@@ -121,21 +155,19 @@ class Kinematics:
     def tool_pose(self) -> tuple[FloatArray, FloatArray]:
         """Tool (end-effector) position (3,) m and rotation (3, 3) in the base frame.
 
-        Live views of ``data.oMf`` (as :meth:`frame_pose`), made once per data object when
-        pinocchio hands out views (it does: the placements never move), else fetched anew.
+        Live views of ``data.oMf`` (:func:`placement_view`), made once per data object; where
+        pinocchio's layout is not confirmed, fetched anew as :meth:`frame_pose`.
         """
-        if self._tool_pose_of is self.data and self._tool_pose is not None:
+        if self._tool_pose_of is not self.data:
+            self._tool_pose_of = self.data
+            frames = placement_view(self.data.oMf)
+            self._tool_pose = None
+            if frames is not None:
+                row = frames[self.tool_id]
+                self._tool_pose = (row[9:], row[:9].reshape((3, 3), order="F"))
+        if self._tool_pose is not None:
             return self._tool_pose
-        pose = self.frame_pose(self.tool_id)
-        again = self.frame_pose(self.tool_id)
-        live = all(
-            not a.flags.owndata
-            and a.__array_interface__["data"][0] == b.__array_interface__["data"][0]
-            for a, b in zip(pose, again, strict=True)
-        )
-        if live:
-            self._tool_pose, self._tool_pose_of = pose, self.data
-        return pose
+        return self.frame_pose(self.tool_id)
 
     def frame_jacobian(self, frame_id: int, out: FloatArray | None = None) -> FloatArray:
         """6 x nq Jacobian of a frame (linear rows first), base-frame axes."""

@@ -138,3 +138,27 @@ def test_unknown_joint_or_link_is_named() -> None:
         Kinematics(r.urdf, (*r.joints[:6], "panda_joint9"))
     with pytest.raises(ValueError, match="no_such_link"):
         Kinematics(r.urdf, r.joints, tool_link="no_such_link")
+
+
+def test_placement_view_is_a_live_view_of_every_se3(kin: Kinematics) -> None:
+    from skind.model.kinematics import SE3_DOUBLES, placement_view
+
+    joints, frames = placement_view(kin.data.oMi), placement_view(kin.data.oMf)
+    assert joints is not None and frames is not None
+    assert joints.shape == (kin.model.njoints, SE3_DOUBLES)
+    assert frames.shape == (kin.model.nframes, SE3_DOUBLES)
+    rng = np.random.default_rng(7)
+    for _ in range(3):
+        kin.update(rng.uniform(PANDA_Q_MIN, PANDA_Q_MAX))  # the views follow, never rebuilt
+        for view, placements in ((joints, kin.data.oMi), (frames, kin.data.oMf)):
+            for k, se3 in enumerate(placements):
+                np.testing.assert_array_equal(view[k, :9].reshape(3, 3, order="F"), se3.rotation)
+                np.testing.assert_array_equal(view[k, 9:], se3.translation)
+
+
+def test_placement_view_refuses_what_is_not_one_block(kin: Kinematics) -> None:
+    from skind.model.kinematics import placement_view
+
+    copies = [kin.data.oMf[k].copy() for k in range(3)]  # separate objects, no common block
+    assert placement_view(copies) is None
+    assert placement_view([]) is None
