@@ -22,43 +22,45 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.jit import kernel
+from hal.jit import fields, kernel
 from hal.types import FloatArray, IntArray
 from skind.model.body import BodyModel
+from skind.model.geometry import Capsules, lowest_end
 from skind.model.kinematics import Kinematics
 from skind.types import ObstacleCloud
 
 #: sensor id of a floor point in :attr:`FloorPoints.cloud` (no sensor saw it).
 FLOOR_ID = -1
 
+#: an :class:`~skind.types.ObstacleCloud`'s ``(points, velocities, sensor_ids)``
+CloudArrays = tuple[FloatArray, FloatArray, IntArray]
+
 
 @kernel
 def _with_floor(
-    center: FloatArray,
-    axis: FloatArray,
-    half_length: FloatArray,
-    radius: FloatArray,
-    movable: IntArray,
+    caps: Capsules,
+    guarded: IntArray,
     point_z: float,
     reach: float,
     src_pts: FloatArray,
     src_vel: FloatArray,
     src_ids: IntArray,
     n_src: int,
-    pts: FloatArray,
-    vel: FloatArray,
-    ids: IntArray,
+    dst: CloudArrays,
 ) -> int:
-    """Rows of ``src`` then one floor point per capsule within ``reach``; -1 if none is.
+    """Rows of ``src`` then one floor point per guarded capsule within ``reach``; -1 if none is.
 
-    Nothing is copied when no capsule is within ``reach`` of ``point_z``.
+    ``dst`` is the augmented cloud's ``(points, velocities, sensor_ids)``. Nothing is copied
+    when no capsule is within ``reach`` of ``point_z``.
     """
+    pts, vel, ids = dst
+    radius = caps[3]
     n_floor = 0
-    for i in range(center.shape[0]):
-        if movable[i] == 0:
+    for i in range(radius.shape[0]):
+        if guarded[i] == 0:
             continue
-        lz = abs(axis[i, 2]) * half_length[i]
-        if center[i, 2] - lz - radius[i] - point_z < reach:
+        _, end_z = lowest_end(caps, i)
+        if end_z - radius[i] - point_z < reach:
             n_floor += 1
     if n_floor == 0:
         return -1
@@ -69,18 +71,19 @@ def _with_floor(
             pts[k, c] = src_pts[k, c]
             vel[k, c] = src_vel[k, c]
         ids[k] = src_ids[k]
+    center, axis = caps[0], caps[1]
     k = n_src
-    for i in range(center.shape[0]):
-        if movable[i] == 0:
+    for i in range(radius.shape[0]):
+        if guarded[i] == 0:
             continue
-        s = -half_length[i] if axis[i, 2] >= 0.0 else half_length[i]  # the lower end
-        if center[i, 2] + s * axis[i, 2] - radius[i] - point_z >= reach:
+        s, end_z = lowest_end(caps, i)
+        if end_z - radius[i] - point_z >= reach:
             continue
         pts[k, 0] = center[i, 0] + s * axis[i, 0]
         pts[k, 1] = center[i, 1] + s * axis[i, 1]
         # a segment end below the points' level (the link deep in the floor) gets its point
         # just under it, so that the damper still pushes it up, never down
-        pts[k, 2] = min(point_z, center[i, 2] + s * axis[i, 2] - 1e-3)
+        pts[k, 2] = min(point_z, end_z - 1e-3)
         vel[k, 0] = 0.0
         vel[k, 1] = 0.0
         vel[k, 2] = 0.0
@@ -158,7 +161,9 @@ class FloorPoints:
         self.reach = float(reach)
         self.cloud = ObstacleCloud(capacity=capacity + body.n)
         self.guarded = body.movable & _may_come_near(body, kin, z + clearance)
-        self._movable = self.guarded.astype(np.int64)
+        self._guarded = self.guarded.astype(np.int64)
+        c = self.cloud
+        self._dst: CloudArrays = fields((c.points, c.velocities, c.sensor_ids))
         self.added = 0
         self.apply(ObstacleCloud(capacity=1))  # compile (or load) the kernel now
         self.added = 0
@@ -167,20 +172,15 @@ class FloorPoints:
         """``perceived`` itself if no capsule is near the floor, else :attr:`cloud` with it."""
         b = self.body
         n = _with_floor(
-            b.center,
-            b.axis,
-            b.half_length,
-            b.radius,
-            self._movable,
+            b.capsules,
+            self._guarded,
             self.point_z,
             self.reach,
             perceived.points,
             perceived.velocities,
             perceived.sensor_ids,
             perceived.n,
-            self.cloud.points,
-            self.cloud.velocities,
-            self.cloud.sensor_ids,
+            self._dst,
         )
         if n < 0:
             self.added = 0

@@ -5,7 +5,8 @@ obstacle point ``o`` the closest point of the segment is ``c = a + t (b - a)`` w
 ``t = clamp((o - a)·(b - a) / |b - a|^2, 0, 1)`` (algorithms.md §2), the surface distance is
 ``d = |o - c| - radius`` and the unit normal ``n = (o - c)/|o - c|`` points toward the obstacle.
 Internally a segment is its centre ``m``, unit axis ``u`` and half-length ``h``; with
-``z = (o - m)·u`` and ``zc = clamp(z, -h, h)`` the same closest point is ``c = m + zc u``.
+``z = (o - m)·u`` and ``zc = clamp(z, -h, h)`` the same closest point is ``c = m + zc u``
+(:func:`skind.model.geometry.closest_on_segment`, the one projection).
 
 Every query is one compiled kernel (:func:`hal.jit.kernel`): a loop over capsules and points
 that projects each point (``zc`` and ``|o - c|^2`` into preallocated buffers, see
@@ -27,10 +28,22 @@ from typing import Any
 
 import numpy as np
 
-from hal.jit import kernel
+from hal.jit import fields, kernel
 from hal.types import BoolArray, FloatArray, IntArray
 from skind.config.control import BodyConfig
+from skind.model.geometry import (
+    Capsules,
+    Projection,
+    approach_wrench,
+    closest_on_segment,
+    wrench_dot,
+)
 from skind.model.kinematics import SE3_DOUBLES, Kinematics, placement_view
+
+#: :class:`Proximity`'s arrays in field order
+ProximityArrays = tuple[IntArray, FloatArray, FloatArray, FloatArray, BoolArray]
+#: :class:`SoftProximity`'s arrays in field order
+SoftArrays = tuple[FloatArray, FloatArray, FloatArray, FloatArray]
 
 
 @dataclass
@@ -54,6 +67,8 @@ class Proximity:
     normal: FloatArray = field(init=False)
     point: FloatArray = field(init=False)
     valid: BoolArray = field(init=False)
+    #: ``(index, distance, normal, point, valid)``, as the kernels take them
+    arrays: ProximityArrays = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.index = np.full((self.n_caps, self.k), -1, dtype=np.int64)
@@ -61,6 +76,7 @@ class Proximity:
         self.normal = np.zeros((self.n_caps, self.k, 3))
         self.point = np.zeros((self.n_caps, self.k, 3))
         self.valid = np.zeros((self.n_caps, self.k), dtype=bool)
+        self.arrays = (self.index, self.distance, self.normal, self.point, self.valid)
 
 
 @dataclass
@@ -89,17 +105,20 @@ class SoftProximity:
     nearest: FloatArray = field(init=False)
     wrench: FloatArray = field(init=False)
     rate: FloatArray = field(init=False)
+    #: ``(distance, nearest, wrench, rate)``, as the kernels take them
+    arrays: SoftArrays = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.distance = np.full(self.n_caps, np.inf)
         self.nearest = np.full(self.n_caps, np.inf)
         self.wrench = np.zeros((self.n_caps, 6))
         self.rate = np.zeros(self.n_caps)
+        self.arrays = (self.distance, self.nearest, self.wrench, self.rate)
 
 
 # -- compiled kernels --------------------------------------------------------------------------
-# Shared layout: ``mu`` (n, 6) is [m, u] per capsule, ``feat`` the flat (5, N) point features
-# [x; y; z; 1; |o|^2], ``zc`` and ``d2`` flat (n, N) buffers (capsule-major).
+# ``caps`` is the body's :class:`~skind.model.geometry.Capsules` and ``proj`` its
+# :class:`~skind.model.geometry.Projection` scratch, both as plain tuples (:func:`hal.jit.fields`).
 
 
 @kernel
@@ -119,16 +138,10 @@ def _place(placements: FloatArray, joint: IntArray, local: FloatArray, mu: Float
 
 
 @kernel
-def _project(
-    points: FloatArray,
-    N: int,
-    mu: FloatArray,
-    half: FloatArray,
-    feat: FloatArray,
-    zc: FloatArray,
-    d2: FloatArray,
-) -> None:
-    """Point features, then ``zc = clamp((o - m)·u, -h, h)`` and ``d2 = |o - m - zc u|^2``."""
+def _project(points: FloatArray, N: int, caps: Capsules, proj: Projection) -> None:
+    """Point features, then ``zc`` and ``d2`` of every point and capsule (one projection)."""
+    center, axis, half_length, _ = caps
+    feat, zc, d2 = proj
     for j in range(N):
         x = points[j, 0]
         y = points[j, 1]
@@ -138,37 +151,26 @@ def _project(
         feat[2 * N + j] = z
         feat[3 * N + j] = 1.0
         feat[4 * N + j] = x * x + y * y + z * z
-    for i in range(mu.shape[0]):
-        mx, my, mz = mu[i, 0], mu[i, 1], mu[i, 2]
-        ux, uy, uz = mu[i, 3], mu[i, 4], mu[i, 5]
-        h = half[i]
+    for i in range(center.shape[0]):
+        mx, my, mz = center[i, 0], center[i, 1], center[i, 2]
+        ux, uy, uz = axis[i, 0], axis[i, 1], axis[i, 2]
+        h = half_length[i]
         b = i * N
         for j in range(N):
-            dx = feat[j] - mx
-            dy = feat[N + j] - my
-            dz = feat[2 * N + j] - mz
-            c = min(max(dx * ux + dy * uy + dz * uz, -h), h)
-            ex = dx - c * ux
-            ey = dy - c * uy
-            ez = dz - c * uz
+            c, e2 = closest_on_segment(
+                feat[j] - mx, feat[N + j] - my, feat[2 * N + j] - mz, ux, uy, uz, h
+            )
             zc[b + j] = c
-            d2[b + j] = ex * ex + ey * ey + ez * ez
+            d2[b + j] = e2
 
 
 @kernel
-def _distances(
-    points: FloatArray,
-    N: int,
-    mu: FloatArray,
-    half: FloatArray,
-    radius: FloatArray,
-    feat: FloatArray,
-    zc: FloatArray,
-    d2: FloatArray,
-) -> None:
+def _distances(points: FloatArray, N: int, caps: Capsules, proj: Projection) -> None:
     """Project, then turn ``d2`` into surface distances ``sqrt(max(d2, 0)) - radius``."""
-    _project(points, N, mu, half, feat, zc, d2)
-    for i in range(mu.shape[0]):
+    _project(points, N, caps, proj)
+    radius = caps[3]
+    d2 = proj[2]
+    for i in range(radius.shape[0]):
         b = i * N
         r = radius[i]
         for j in range(N):
@@ -176,20 +178,12 @@ def _distances(
 
 
 @kernel
-def _nearest(
-    points: FloatArray,
-    N: int,
-    mu: FloatArray,
-    half: FloatArray,
-    radius: FloatArray,
-    feat: FloatArray,
-    zc: FloatArray,
-    d2: FloatArray,
-    out: FloatArray,
-) -> None:
+def _nearest(points: FloatArray, N: int, caps: Capsules, proj: Projection, out: FloatArray) -> None:
     """Project, then each capsule's surface distance to its nearest point into ``out``."""
-    _project(points, N, mu, half, feat, zc, d2)
-    for i in range(mu.shape[0]):
+    _project(points, N, caps, proj)
+    radius = caps[3]
+    d2 = proj[2]
+    for i in range(radius.shape[0]):
         b = i * N
         lo = d2[b]
         for j in range(1, N):
@@ -201,20 +195,14 @@ def _nearest(
 
 @kernel
 def _inside(
-    points: FloatArray,
-    N: int,
-    mu: FloatArray,
-    half: FloatArray,
-    radius: FloatArray,
-    margin: float,
-    feat: FloatArray,
-    zc: FloatArray,
-    d2: FloatArray,
+    points: FloatArray, N: int, caps: Capsules, margin: float, proj: Projection
 ) -> BoolArray:
     """Project, then the mask of points with ``d2 <= max(radius + margin, 0)^2`` somewhere."""
-    _project(points, N, mu, half, feat, zc, d2)
+    _project(points, N, caps, proj)
+    radius = caps[3]
+    d2 = proj[2]
     mask = np.zeros(N, dtype=np.bool_)
-    for i in range(mu.shape[0]):
+    for i in range(radius.shape[0]):
         b = i * N
         g = max(radius[i] + margin, 0.0)
         lim = g * g
@@ -226,27 +214,17 @@ def _inside(
 
 @kernel
 def _closest(
-    points: FloatArray,
-    N: int,
-    kk: int,
-    mu: FloatArray,
-    half: FloatArray,
-    radius: FloatArray,
-    feat: FloatArray,
-    zc: FloatArray,
-    d2: FloatArray,
-    index: IntArray,
-    distance: FloatArray,
-    normal: FloatArray,
-    point: FloatArray,
-    valid: BoolArray,
+    points: FloatArray, N: int, kk: int, caps: Capsules, proj: Projection, prox: ProximityArrays
 ) -> None:
     """Project, then the ``kk`` nearest points of each capsule (first minimum wins, as argmin).
 
     A picked point's ``d2`` becomes ``+inf`` so that the next pick skips it (not after the last).
     """
-    _project(points, N, mu, half, feat, zc, d2)
-    for i in range(mu.shape[0]):
+    _project(points, N, caps, proj)
+    center, axis, _, radius = caps
+    _, zc, d2 = proj
+    index, distance, normal, point, valid = prox
+    for i in range(center.shape[0]):
         b = i * N
         for jj in range(kk):
             best = 0
@@ -268,7 +246,7 @@ def _closest(
             c = zc[b + best]
             r = math.sqrt(max(lo, 1e-24))  # the floor keeps a point on the axis finite
             for e in range(3):
-                ce = mu[i, 3 + e] * c + mu[i, e]
+                ce = axis[i, e] * c + center[i, e]
                 point[i, jj, e] = ce
                 normal[i, jj, e] = (points[best, e] - ce) / r
             distance[i, jj] = r - radius[i]
@@ -282,17 +260,10 @@ def _soft(
     N: int,
     smoothing: float,
     cutoff: float,
-    mu: FloatArray,
-    half: FloatArray,
-    radius: FloatArray,
+    caps: Capsules,
     movable: BoolArray,
-    feat: FloatArray,
-    zc: FloatArray,
-    d2: FloatArray,
-    distance: FloatArray,
-    nearest: FloatArray,
-    wrench: FloatArray,
-    rate: FloatArray,
+    proj: Projection,
+    soft: SoftArrays,
 ) -> None:
     """Project, then the soft minimum, its wrench and rate per capsule (see ``soft_closest``).
 
@@ -302,10 +273,13 @@ def _soft(
     ``sum w' v``, ``sum w' zc v``); the wrench is ``[S1 - S0 m - Sz u; m x S1 + u x Szo]``
     over ``sum w``, the rate ``(sum w' o·v - m·sum w' v - u·sum w' zc v)`` over ``sum w``.
     """
-    _project(points, N, mu, half, feat, zc, d2)
+    _project(points, N, caps, proj)
+    center, axis, _, radius = caps
+    feat, zc, d2 = proj
+    distance, nearest, wrench, rate = soft
     limit = cutoff + smoothing * math.log(N)
     inv_len = 1.0 / smoothing
-    for i in range(mu.shape[0]):
+    for i in range(center.shape[0]):
         b = i * N
         lo = d2[b]
         for j in range(1, N):
@@ -374,8 +348,8 @@ def _soft(
                 szvx += wz * vx
                 szvy += wz * vy
                 szvz += wz * vz
-        mx, my, mz = mu[i, 0], mu[i, 1], mu[i, 2]
-        ux, uy, uz = mu[i, 3], mu[i, 4], mu[i, 5]
+        mx, my, mz = center[i, 0], center[i, 1], center[i, 2]
+        ux, uy, uz = axis[i, 0], axis[i, 1], axis[i, 2]
         inv = 1.0 / tot  # softmax normalisation
         wrench[i, 0] = (s1x - s0 * mx - sz * ux) * inv
         wrench[i, 1] = (s1y - s0 * my - sz * uy) * inv
@@ -394,11 +368,9 @@ def _soft(
 def _jacobian_rows(wrench: FloatArray, jac: FloatArray, mask: FloatArray, out: FloatArray) -> None:
     """``out = (wrench @ jac) * mask``."""
     for i in range(out.shape[0]):
+        w = (wrench[i, 0], wrench[i, 1], wrench[i, 2], wrench[i, 3], wrench[i, 4], wrench[i, 5])
         for c in range(out.shape[1]):
-            acc = 0.0
-            for k in range(6):
-                acc += wrench[i, k] * jac[k, c]
-            out[i, c] = acc * mask[i, c]
+            out[i, c] = wrench_dot(w, jac, c) * mask[i, c]
 
 
 @kernel
@@ -407,21 +379,11 @@ def _approach_rows(
 ) -> None:
     """``out = ([n; c x n] @ jac) * mask`` row by row."""
     for i in range(out.shape[0]):
-        nx, ny, nz = normal[i, 0], normal[i, 1], normal[i, 2]
-        cx, cy, cz = point[i, 0], point[i, 1], point[i, 2]
-        w3 = cy * nz - cz * ny
-        w4 = cz * nx - cx * nz
-        w5 = cx * ny - cy * nx
+        w = approach_wrench(
+            normal[i, 0], normal[i, 1], normal[i, 2], point[i, 0], point[i, 1], point[i, 2]
+        )
         for c in range(out.shape[1]):
-            acc = (
-                nx * jac[0, c]
-                + ny * jac[1, c]
-                + nz * jac[2, c]
-                + w3 * jac[3, c]
-                + w4 * jac[4, c]
-                + w5 * jac[5, c]
-            )
-            out[i, c] = acc * mask[i, c]
+            out[i, c] = wrench_dot(w, jac, c) * mask[i, c]
 
 
 class BodyModel:
@@ -446,6 +408,8 @@ class BodyModel:
         column_mask: (n, nv) 1.0 where joint ``j`` moves capsule ``i``, else 0.0.
         center: (n, 3) segment centres (m), base frame, valid after :meth:`update`.
         axis: (n, 3) unit segment axes (from ``a`` to ``b``), base frame.
+        capsules: ``(center, axis, half_length, radius)``
+            (:class:`~skind.model.geometry.Capsules`) as the kernels take them.
         joint_jacobians: (6, nv) live view of pinocchio's joint Jacobians (base frame, spatial
             velocity at the base origin: linear rows first).
 
@@ -498,6 +462,9 @@ class BodyModel:
         self._feat = np.zeros(5 * capacity)  # features [o; 1; |o|^2] of the last projection
         self._zc = np.zeros(n * capacity)
         self._d2 = np.zeros(n * capacity)
+        #: the capsules and the projection scratch as the kernels take them
+        self.capsules = fields(Capsules(self.center, self.axis, self.half_length, self.radius))
+        self._proj = fields(Projection(self._feat, self._zc, self._d2))
         self._last_n = 0  # points in the last projection
         self._prox: dict[int, Proximity] = {}
         self.soft = SoftProximity(n)
@@ -600,7 +567,7 @@ class BodyModel:
 
         """
         pts, N = self._points(points)
-        _project(pts, N, self._mu, self.half_length, self._feat, self._zc, self._d2)
+        _project(pts, N, self.capsules, self._proj)
         return self.last_projection
 
     @property
@@ -626,7 +593,7 @@ class BodyModel:
         The result is a scratch view, valid until the next query.
         """
         pts, N = self._points(points)
-        _distances(pts, N, self._mu, self.half_length, self.radius, self._feat, self._zc, self._d2)
+        _distances(pts, N, self.capsules, self._proj)
         return self.last_projection[1]
 
     def nearest(self, points: FloatArray, out: FloatArray) -> FloatArray:
@@ -635,9 +602,7 @@ class BodyModel:
             out[:] = np.inf
             return out
         pts, N = self._points(points)
-        _nearest(
-            pts, N, self._mu, self.half_length, self.radius, self._feat, self._zc, self._d2, out
-        )
+        _nearest(pts, N, self.capsules, self._proj, out)
         return out
 
     def points_inside(self, points: FloatArray, margin: float = 0.0) -> BoolArray:
@@ -645,17 +610,7 @@ class BodyModel:
         if len(points) == 0:
             return np.zeros(0, dtype=bool)
         pts, N = self._points(points)
-        return _inside(
-            pts,
-            N,
-            self._mu,
-            self.half_length,
-            self.radius,
-            float(margin),
-            self._feat,
-            self._zc,
-            self._d2,
-        )
+        return _inside(pts, N, self.capsules, float(margin), self._proj)
 
     def closest(self, points: FloatArray, k: int = 1) -> Proximity:
         """Find the ``k`` nearest points of every capsule, nearest first.
@@ -680,22 +635,7 @@ class BodyModel:
         if kk == 0:
             return prox
         pts, N = self._points(points)
-        _closest(
-            pts,
-            N,
-            kk,
-            self._mu,
-            self.half_length,
-            self.radius,
-            self._feat,
-            self._zc,
-            self._d2,
-            prox.index,
-            prox.distance,
-            prox.normal,
-            prox.point,
-            prox.valid,
-        )
+        _closest(pts, N, kk, self.capsules, self._proj, prox.arrays)
         return prox
 
     def soft_closest(
@@ -742,17 +682,10 @@ class BodyModel:
             N,
             float(smoothing),
             float(cutoff),
-            self._mu,
-            self.half_length,
-            self.radius,
+            self.capsules,
             self.movable,
-            self._feat,
-            self._zc,
-            self._d2,
-            soft.distance,
-            soft.nearest,
-            soft.wrench,
-            soft.rate,
+            self._proj,
+            soft.arrays,
         )
         return soft
 
