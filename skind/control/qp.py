@@ -69,11 +69,12 @@ is zeros and :attr:`ControlStatus.FALLBACK_STOP` is returned (:attr:`QpControlle
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from proxsuite import proxqp
 
-from hal.jit import kernel
+from hal.jit import fields, kernel
 from hal.types import BoolArray, FloatArray
 from skind.config import IkConfig, JointLimits
 from skind.config.control import BodyConfig, JointBoxConfig, QpConfig
@@ -82,7 +83,8 @@ from skind.control.floor import FloorPoints
 from skind.control.ik import IkController
 from skind.control.task import TaskRef
 from skind.errors import ConfigError, SolverError
-from skind.model.body import BodyModel, SoftProximity
+from skind.model.body import BodyModel, SoftArrays, SoftProximity
+from skind.model.geometry import wrench_dot
 from skind.model.kinematics import Kinematics
 from skind.types import ObstacleCloud
 
@@ -106,44 +108,102 @@ NO_RETREAT, RETREAT, OUT_OF_REACH = 0, 1, 2
 _REACH_TOL = 1e-9
 
 
+class DamperParams(NamedTuple):
+    """The dampers' constants (see :func:`_dampers`), fixed at construction."""
+
+    #: influence distance ``d_i`` (m)
+    d_influence: float
+    #: safety distance ``d_s`` (m)
+    d_safe: float
+    #: ``xi / (d_i - d_s)`` (1/s)
+    gain: float
+    #: factor on the held approach rate per cycle, ``exp(-T / rate_hold_s)``
+    decay: float
+    #: approach speed (m/s) above which a rate is held
+    rate_floor: float
+    #: the same more than ``CLOSE_BAND`` inside ``d_s`` (m/s)
+    rate_floor_close: float
+    #: ``gain * headway`` (1/s times s)
+    headway_gain: float
+
+
+class DamperState(NamedTuple):
+    """Per capsule: what the dampers keep between cycles and this cycle's flags."""
+
+    #: 0 for movable capsules, +inf for those fixed to the base (left out of the minimum)
+    fixed_inf: FloatArray
+    #: latched approach rate (m/s, <= 0)
+    held: FloatArray
+    #: this cycle's effective approach rate (m/s, <= 0)
+    eff: FloatArray
+    #: beyond ``d_i`` this cycle (row inactive)
+    inactive: BoolArray
+
+
+class Rows(NamedTuple):
+    """The QP's damper rows ``C x <= u``, one per capsule (unit rows after :func:`_unit_rows`)."""
+
+    #: (n, nv) rows (m/rad, then unit)
+    C: FloatArray
+    #: (n,) bounds (m/s, then per unit row)
+    u: FloatArray
+    #: (n,) violations ``C x - u`` (m/s) of the nominal command, then of the solution
+    viol: FloatArray
+    #: (n,) the norms the rows were divided by
+    norm: FloatArray
+    #: (n,) rows no joint can act on (dropped)
+    dead: BoolArray
+
+
+class Cost(NamedTuple):
+    """The QP's cost ``1/2 x^T H x + g^T x``."""
+
+    #: (nv, nv) Hessian
+    H: FloatArray
+    #: (nv,) linear term
+    g: FloatArray
+
+
+class Relaxed(NamedTuple):
+    """The relaxed problem in ``z = [x; s]``: cost, rows ``[C, -I] z <= u``, box ``[lo, hi]``."""
+
+    H: FloatArray
+    g: FloatArray
+    C: FloatArray
+    u: FloatArray
+    lo: FloatArray
+    hi: FloatArray
+
+
 @kernel
 def _dampers(
-    distance: FloatArray,
-    nearest: FloatArray,
-    wrench: FloatArray,
-    rate: FloatArray,
-    fixed_inf: FloatArray,
+    soft: SoftArrays,
     jac: FloatArray,
     mask: FloatArray,
     nominal: FloatArray,
-    d_influence: float,
-    d_safe: float,
-    gain: float,
-    held: FloatArray,
-    decay: float,
-    rate_floor: float,
-    rate_floor_close: float,
-    headway_gain: float,
-    eff: FloatArray,
-    inactive: BoolArray,
-    C: FloatArray,
-    u: FloatArray,
-    viol: FloatArray,
+    params: DamperParams,
+    state: DamperState,
+    rows: Rows,
 ) -> tuple[int, float, float]:
     """The damper rows ``C``, bounds ``u`` and the nominal command's violations ``viol``.
 
-    The approach rate of capsule i (m/s, <= 0) is ``eff[i] = min(rate[i], held[i], 0)``:
-    ``held`` latches approaches faster than ``rate_floor`` (``rate_floor_close`` once the
-    capsule is more than ``CLOSE_BAND`` inside ``d_safe``) and decays by ``decay`` per cycle,
-    so a rate that drops out (a new or remembered point has no velocity estimate) is not lost
-    at once; receding estimates never loosen a row. The bound is
-    ``u = gain (d - d_s) + eff + headway_gain * held``: obstacles approaching faster than the
-    noise floor are kept ``headway * speed`` farther away.
+    ``soft`` is the body's :class:`~skind.model.body.SoftProximity` of this cycle, ``jac`` and
+    ``mask`` its joint Jacobians and column mask. The approach rate of capsule i (m/s, <= 0) is
+    ``eff[i] = min(rate[i], held[i], 0)``: ``held`` latches approaches faster than
+    ``rate_floor`` (``rate_floor_close`` once the capsule is more than ``CLOSE_BAND`` inside
+    ``d_safe``) and decays by ``decay`` per cycle, so a rate that drops out (a new or remembered
+    point has no velocity estimate) is not lost at once; receding estimates never loosen a row.
+    The bound is ``u = gain (d - d_s) + eff + headway_gain * held``: obstacles approaching
+    faster than the noise floor are kept ``headway * speed`` farther away.
 
     Returns (active rows, smallest movable-capsule distance, largest violation). Rows beyond
     ``d_influence`` are ``inactive`` (bound ``+inf``, held rate reset); with no active row,
     ``C``, ``u`` and ``viol`` are left as they are and the largest violation is ``-inf``.
     """
+    distance, nearest, wrench, rate = soft
+    d_influence, d_safe, gain, decay, rate_floor, rate_floor_close, headway_gain = params
+    fixed_inf, held, eff, inactive = state
+    C, u, viol, _, _ = rows
     n_active = 0
     dmin = math.inf
     for i in range(distance.shape[0]):
@@ -177,12 +237,10 @@ def _dampers(
             else (distance[i] - d_safe) * gain + eff[i] + headway_gain * held[i]
         )
         u[i] = ui
+        w = (wrench[i, 0], wrench[i, 1], wrench[i, 2], wrench[i, 3], wrench[i, 4], wrench[i, 5])
         acc = 0.0
         for c in range(nv):
-            row = 0.0
-            for k in range(6):
-                row += wrench[i, k] * jac[k, c]
-            row *= mask[i, c]
+            row = wrench_dot(w, jac, c) * mask[i, c]
             C[i, c] = row
             acc += row * nominal[c]
         v = acc - ui
@@ -194,17 +252,13 @@ def _dampers(
 
 @kernel
 def _unit_rows(
-    C: FloatArray,
-    u: FloatArray,
+    rows: Rows,
     inactive: BoolArray,
-    norm: FloatArray,
-    dead: BoolArray,
     J: FloatArray,
     task_weight: float,
     regularization: float,
     nominal: FloatArray,
-    H: FloatArray,
-    g: FloatArray,
+    cost: Cost,
     lo: FloatArray,
     hi: FloatArray,
 ) -> int:
@@ -214,6 +268,8 @@ def _unit_rows(
     cannot be met anywhere in the box ``lo <= x <= hi`` (its least ``C_i x`` over the box is
     above ``u_i``), so the problem is infeasible without solving it.
     """
+    C, u, _, norm, dead = rows
+    H, g = cost
     nv = C.shape[1]
     retreat = NO_RETREAT
     for i in range(C.shape[0]):
@@ -257,26 +313,17 @@ def _unit_rows(
 
 @kernel
 def _slack_problem(
-    H: FloatArray,
-    g: FloatArray,
-    C: FloatArray,
-    u: FloatArray,
-    lo: FloatArray,
-    hi: FloatArray,
-    speed: float,
-    Hz: FloatArray,
-    gz: FloatArray,
-    Cz: FloatArray,
-    uz: FloatArray,
-    lz: FloatArray,
-    hz: FloatArray,
+    cost: Cost, rows: Rows, lo: FloatArray, hi: FloatArray, speed: float, relaxed: Relaxed
 ) -> None:
     """The relaxed problem in ``z = [x; s]``: cost, rows ``[C, -I] z <= u`` and box.
 
-    Writes the ``x`` blocks of ``Hz``, ``gz``, ``Cz`` (the slack blocks are set once), the
-    bounds ``uz = min(u, _SLACK_MAX)`` and the ``x`` box, ``speed`` of ``lo``, ``hi`` (a bound of
-    the wrong sign, out of a position limit, stays).
+    Writes the ``x`` blocks of the relaxed ``H``, ``g``, ``C`` (the slack blocks are set once),
+    the bounds ``u = min(rows' u, _SLACK_MAX)`` and the ``x`` box, ``speed`` of ``lo``, ``hi``
+    (a bound of the wrong sign, out of a position limit, stays).
     """
+    H, g = cost
+    C, u = rows[0], rows[1]
+    Hz, gz, Cz, uz, lz, hz = relaxed
     nv = H.shape[0]
     for a in range(nv):
         gz[a] = g[a]
@@ -291,13 +338,12 @@ def _slack_problem(
 
 
 @kernel
-def _shortfall(
-    C: FloatArray, u: FloatArray, norm: FloatArray, x: FloatArray
-) -> tuple[float, float]:
+def _shortfall(rows: Rows, x: FloatArray) -> tuple[float, float]:
     """How ``x`` falls short of the unit rows' demand ``C x <= u``, in (m/s)^2.
 
     Returns (sum of squared shortfalls, the same for ``x = 0``: holding still).
     """
+    C, u, _, norm, _ = rows
     short2 = 0.0
     hold2 = 0.0
     for i in range(C.shape[0]):
@@ -315,16 +361,10 @@ def _shortfall(
 
 @kernel
 def _check(
-    x: FloatArray,
-    lo: FloatArray,
-    hi: FloatArray,
-    C: FloatArray,
-    u: FloatArray,
-    norm: FloatArray,
-    viol: FloatArray,
-    out: FloatArray,
+    x: FloatArray, lo: FloatArray, hi: FloatArray, rows: Rows, out: FloatArray
 ) -> tuple[bool, float]:
     """``out = clip(x, lo, hi)`` when ``x`` is finite; (finite, largest row violation in m/s)."""
+    C, u, viol, norm, _ = rows
     total = 0.0
     for c in range(x.shape[0]):
         total += x[c]
@@ -480,6 +520,22 @@ class QpController:
         self._lz = np.concatenate([-v_max, np.zeros(self.n_in)])
         self._hz = np.concatenate([v_max, np.full(self.n_in, _SLACK_MAX)])
         self._relax = _make_solver(nz, self.n_in, cfg, self._hz, self._COLD)
+        # the kernels' structures over these buffers (views, built once)
+        self._params = fields(
+            DamperParams(
+                cfg.d_influence,
+                cfg.d_safe,
+                self._gain,
+                self._rate_decay,
+                cfg.rate_floor,
+                cfg.rate_floor_close,
+                self._headway_gain,
+            )
+        )
+        self._state = fields(DamperState(self._fixed_inf, self._held, self._eff, self._inactive))
+        self._rows_of = fields(Rows(self._C, self._u, self._viol, self._norm, self._dead))
+        self._cost = fields(Cost(self._H, self._g))
+        self._relaxed = fields(Relaxed(self._Hz, self._gz, self._Cz, self._uz, self._lz, self._hz))
         # warm from the last cycle's relaxed solution (a few iterations when it fits), capped
         # so that a misleading one costs little, then cold: the cycle's solver work is bounded
         self._relax_attempts = (
@@ -505,38 +561,10 @@ class QpController:
         self._rows(self.body.soft, x)
         for m in (3, 6):
             J = np.zeros((6, nv))[:m]
-            _unit_rows(
-                self._C,
-                self._u,
-                self._inactive,
-                self._norm,
-                self._dead,
-                J,
-                1.0,
-                1.0,
-                x,
-                self._H,
-                self._g,
-                x,
-                x,
-            )
-        _check(x, x, x, self._C, self._u, self._norm, self._viol, x)
-        _shortfall(self._C, self._u, self._norm, x)
-        _slack_problem(
-            self._H,
-            self._g,
-            self._C,
-            self._u,
-            x,
-            x,
-            1.0,
-            self._Hz,
-            self._gz,
-            self._Cz,
-            self._uz,
-            self._lz,
-            self._hz,
-        )
+            _unit_rows(self._rows_of, self._inactive, J, 1.0, 1.0, x, self._cost, x, x)
+        _check(x, x, x, self._rows_of, x)
+        _shortfall(self._rows_of, x)
+        _slack_problem(self._cost, self._rows_of, x, x, 1.0, self._relaxed)
         self._C[:] = 0.0
         self._u[:] = 0.0
         self._viol[:] = 0.0
@@ -550,29 +578,15 @@ class QpController:
 
     def _rows(self, soft: SoftProximity, nominal: FloatArray) -> tuple[int, float, float]:
         """The damper rows and bounds of this cycle (:func:`_dampers`) around ``nominal``."""
-        body, cfg = self.body, self.config
+        body = self.body
         return _dampers(
-            soft.distance,  # +inf for capsules fixed to the base or beyond d_i
-            soft.nearest,
-            soft.wrench,
-            soft.rate,
-            self._fixed_inf,
+            soft.arrays,  # distance +inf for capsules fixed to the base or beyond d_i
             body.joint_jacobians,
             body.column_mask,
             nominal,
-            cfg.d_influence,
-            cfg.d_safe,
-            self._gain,
-            self._held,
-            self._rate_decay,
-            cfg.rate_floor,
-            cfg.rate_floor_close,
-            self._headway_gain,
-            self._eff,
-            self._inactive,
-            self._C,
-            self._u,
-            self._viol,
+            self._params,
+            self._state,
+            self._rows_of,
         )
 
     def compute(
@@ -631,17 +645,13 @@ class QpController:
         # (n^T J_c = 0) can demand nothing and is dropped
         box = self.ik.box
         reach = _unit_rows(
-            C,
-            u,
+            self._rows_of,
             self._inactive,
-            self._norm,
-            self._dead,
             self.ik.jacobian,
             cfg.task_weight,
             cfg.regularization,
             self.nominal,
-            H,
-            self._g,
+            self._cost,
             box.lo,
             box.hi,
         )
@@ -706,23 +716,8 @@ class QpController:
         """
         nv = self.body.nv
         box = self.ik.box
-        C, u, norm = self._C, self._u, self._norm
         lz, hz = self._lz, self._hz
-        _slack_problem(
-            self._H,
-            self._g,
-            C,
-            u,
-            box.lo,
-            box.hi,
-            RELAX_SPEED,
-            self._Hz,
-            self._gz,
-            self._Cz,
-            self._uz,
-            lz,
-            hz,
-        )
+        _slack_problem(self._cost, self._rows_of, box.lo, box.hi, RELAX_SPEED, self._relaxed)
         relax = self._relax
         st = relax.settings
         attempts = self._relax_attempts if self._relax_last else self._relax_attempts[1:]
@@ -736,12 +731,12 @@ class QpController:
                 break
         else:
             return False
-        finite, _ = _check(relax.results.x[:nv], lz[:nv], hz[:nv], C, u, norm, self._viol, out)
+        finite, _ = _check(relax.results.x[:nv], lz[:nv], hz[:nv], self._rows_of, out)
         if not finite:
             self._relax_now = False
             return False
         # accepted only if it falls short of the demand by less than holding still would
-        short2, hold2 = _shortfall(C, u, norm, out)
+        short2, hold2 = _shortfall(self._rows_of, out)
         if not short2 < hold2:
             return False
         self._warm = False  # the main problem's duals do not fit the next cycle
@@ -776,7 +771,7 @@ class QpController:
         """Copy a usable solution into ``out`` (solved already): finite and within the rows."""
         res = self._solver.results
         box = self.ik.box
-        finite, worst = _check(res.x, box.lo, box.hi, self._C, self._u, self._norm, self._viol, out)
+        finite, worst = _check(res.x, box.lo, box.hi, self._rows_of, out)
         return finite and not worst > self.config.row_tolerance
 
     def _stop(self, out: FloatArray, err: SolverError) -> ControlStatus:

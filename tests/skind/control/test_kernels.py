@@ -5,12 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hal.jit import fields
 from hal.types import FloatArray
 from skind.config import IkConfig, JointLimits
 from skind.config.control import QpConfig
 from skind.control.base import JointVelocityBox
 from skind.control.ik import LAMBDA_FLOOR, IkController
-from skind.control.qp import _SLACK_MAX, QpController, _shortfall, _slack_problem
+from skind.control.qp import _SLACK_MAX, Cost, QpController, Rows, _shortfall, _slack_problem
 from skind.control.task import TaskRef
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics
@@ -344,7 +345,8 @@ def test_relaxed_problem_matches_numpy() -> None:
         lo[0] = 0.2  # out of a position limit: a bound of the wrong sign
         Hz, gz, Cz = np.full((nz, nz), 7.0), np.full(nz, 7.0), np.full((m, nz), 7.0)
         uz, lz, hz = np.zeros(m), np.full(nz, 7.0), np.full(nz, 7.0)
-        _slack_problem(H, g, C, u, lo, hi, 0.5, Hz, gz, Cz, uz, lz, hz)
+        rows = Rows(C, u, np.zeros(m), norm, np.zeros(m, dtype=bool))
+        _slack_problem(fields(Cost(H, g)), fields(rows), lo, hi, 0.5, (Hz, gz, Cz, uz, lz, hz))
         np.testing.assert_array_equal(Hz[:nv, :nv], H)
         np.testing.assert_array_equal(gz[:nv], g)
         np.testing.assert_array_equal(Cz[:, :nv], C)
@@ -354,7 +356,7 @@ def test_relaxed_problem_matches_numpy() -> None:
         # the slack blocks are the constructor's: left as they are
         assert np.all(Hz[nv:, :] == 7.0) and np.all(Cz[:, nv:] == 7.0) and np.all(lz[nv:] == 7.0)
         x = rng.normal(0.0, 0.5, nv)
-        short2, hold2 = _shortfall(C, u, norm, x)
+        short2, hold2 = _shortfall(fields(rows), x)
         s = np.maximum(C @ x - u, 0.0) * norm
         h = np.maximum(-u, 0.0) * norm
         assert short2 == pytest.approx(s @ s, rel=1e-12, abs=1e-15)
