@@ -7,10 +7,11 @@ from typing import Protocol
 
 import numpy as np
 
+from hal.jit import fields
 from hal.types import FloatArray
 from skind.config import JointLimits
 from skind.config.control import JointBoxConfig
-from skind.control.kernels import box_saturate, box_update
+from skind.control.kernels import Box, box_saturate, box_update
 from skind.control.task import TaskRef
 from skind.model.kinematics import Kinematics
 from skind.types import ObstacleCloud
@@ -84,6 +85,8 @@ class JointVelocityBox:
         bounds: (2, n) the rows ``[lo; hi]`` (``lo`` and ``hi`` are views of it).
         table: (5, n) the rows ``[q_max; q_min; 2 A; V; 1/V]`` the kernels read.
         inv_period: ``1/T`` (1/s).
+        struct: ``(table, inv_period, bounds)`` as the kernels take it
+            (:class:`~skind.control.kernels.Box`).
 
     """
 
@@ -106,10 +109,11 @@ class JointVelocityBox:
         self.bounds = np.zeros((2, n))
         self.lo = self.bounds[0]
         self.hi = self.bounds[1]
+        self.struct = fields(Box(self.table, self.inv_period, self.bounds))
 
     def update(self, q: FloatArray) -> None:
         """Recompute :attr:`lo` and :attr:`hi` at joint positions ``q`` (rad)."""
-        box_update(q, self.table, self.inv_period, self.bounds)
+        box_update(q, self.struct)
 
     def saturate(self, v: FloatArray) -> None:
         """Bring ``v`` (rad/s) inside the box in place.
@@ -119,4 +123,4 @@ class JointVelocityBox:
         ``[lo, hi]``: near a position limit only the joints concerned slow down, so one joint
         at its limit does not freeze the whole arm.
         """
-        box_saturate(v, self.table, self.bounds)
+        box_saturate(v, self.struct)

@@ -27,22 +27,61 @@ documented); obstacle velocities are ignored by this controller.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
-from hal.jit import kernel
+from hal.jit import fields, kernel
 from hal.types import FloatArray, IntArray
 from skind.config import IkConfig, JointLimits
 from skind.config.control import BodyConfig, FlaccoConfig, JointBoxConfig
 from skind.control.base import ControlStatus
 from skind.control.ik import IkController
-from skind.control.kernels import NOT_FINITE, SINGULAR, SOLVE_FAILED, flacco_command, flacco_start
+from skind.control.kernels import (
+    NOT_FINITE,
+    SINGULAR,
+    SOLVE_FAILED,
+    Scratch,
+    flacco_command,
+    flacco_start,
+)
 from skind.control.kernels import SNS_TOLERANCE as SNS_TOLERANCE
 from skind.control.kernels import sns as _sns
 from skind.control.task import TaskRef
-from skind.model.body import BodyModel, Proximity
+from skind.model.body import BodyModel, Proximity, ProximityArrays
+from skind.model.geometry import Capsules, approach_wrench, wrench_dot
 from skind.model.kinematics import Kinematics
 from skind.types import ObstacleCloud
+
+
+class FlaccoParams(NamedTuple):
+    """The repulsion's constants: ``v(d) = v_max / (1 + exp((2 d/rho - 1) alpha))``."""
+
+    #: distance (m) from which points repel
+    rho: float
+    #: sigmoid steepness
+    alpha: float
+    #: largest repulsion speed (m/s)
+    v_max: float
+    #: ``|s_i|`` (m/rad) below which a joint does not move the point
+    sign_tolerance: float
+
+
+class BodyBounds(NamedTuple):
+    """What :func:`_body_bounds` reads of the body, and its scratch."""
+
+    #: (n,) 0 for movable capsules, +inf for those fixed to the base
+    fixed_inf: FloatArray
+    #: indices of the end-effector capsules
+    ee: IntArray
+    #: (nv,) the joints' speed limits ``V_i`` (rad/s)
+    vj: FloatArray
+    #: (n,) scratch: the capsules' distances (m)
+    d: FloatArray
+    #: (n, nv) scratch: approach rows ``n^T J_c`` of the capsules within rho
+    rows: FloatArray
+    #: (2, nv) scratch: the tightest bounds of the approaching joints
+    cand: FloatArray
 
 
 def flacco_magnitude(d: FloatArray, v_max: float, rho: float, alpha: float) -> FloatArray:
@@ -118,6 +157,13 @@ class FlaccoController:
         self._xd = np.zeros(6)
         self._q0 = np.zeros(nv)
         self._out = np.zeros(nv)
+        self._params = fields(FlaccoParams(cfg.rho, cfg.alpha, cfg.v_max, cfg.sign_tolerance))
+        self._bounds = fields(
+            BodyBounds(self._fixed_inf, self._ee, self._vj, self._d, self._rows, self._cand)
+        )
+        self._scratch = {
+            m: fields(Scratch(self._q0, A, r)) for m, (A, r) in self.ik.scratch.items()
+        }
         self.fallbacks = 0
         self.min_distance: float | None = None
         self.active_constraints = 0
@@ -130,24 +176,14 @@ class FlaccoController:
 
     def _warm_up(self) -> None:
         """Compile (or load from the cache) the kernels before the first cycle."""
-        b, c, ik = self.body, self.config, self.ik
+        b, ik = self.body, self.ik
         prox = Proximity(b.n, 1)
         _body_bounds(
-            prox.distance,
-            self._fixed_inf,
-            self._ee,
-            c.rho,
-            c.alpha,
-            c.v_max,
-            prox.normal,
-            prox.point,
+            prox.arrays,
             b.joint_jacobians,
             b.column_mask,
-            self._vj,
-            c.sign_tolerance,
-            self._d,
-            self._rows,
-            self._cand,
+            self._params,
+            self._bounds,
             self.lo,
             self.hi,
         )
@@ -157,40 +193,22 @@ class FlaccoController:
             zc,
             d2,
             b.feature_rows(d2.shape[1]),
-            b.center,
-            b.axis,
-            b.radius,
-            c.rho,
-            c.alpha,
-            c.v_max,
+            b.capsules,
+            self._params,
             self.repulsion,
             self._xd,
         )
         box = ik.box
-        flacco_start(
-            self._q0,
-            box.table,
-            box.inv_period,
-            box.bounds,
-            self.lo,
-            self.hi,
-            self._xd,
-            self._xd,
-            self.repulsion,
-        )
+        flacco_start(self._q0, box.struct, self.lo, self.hi, self._xd, self._xd, self.repulsion)
         for m in (3, 6):
             flacco_command(
                 np.zeros((m, b.nv)),
                 self._xd[:m],
                 self._q0,
-                ik.q_mid,
-                ik.null_scale,
-                ik.lambda0,
-                ik.w0,
+                ik.damped,
                 self.lo,
                 self.hi,
-                self._q0,
-                *ik.scratch[m],
+                self._scratch[m],
                 self._out,
             )
         for buf in (self.lo, self.hi, self.repulsion, self._xd, self._q0, self._d, box.bounds):
@@ -211,34 +229,13 @@ class FlaccoController:
         m = len(J)
         box = ik.box
         xd = self._xd[:m]
-        flacco_start(
-            q,
-            box.table,
-            box.inv_period,
-            box.bounds,
-            self.lo,
-            self.hi,
-            task.xdot,
-            xd,
-            self.repulsion,
-        )
+        flacco_start(q, box.struct, self.lo, self.hi, task.xdot, xd, self.repulsion)
         self.min_distance = None
         self.active_constraints = 0
         if cloud.n > 0:
             self._avoidance(kin, cloud, xd)
         status, ik.manipulability, ik.damping, scale, saturated = flacco_command(
-            J,
-            xd,
-            q,
-            ik.q_mid,
-            ik.null_scale,
-            ik.lambda0,
-            ik.w0,
-            self.lo,
-            self.hi,
-            self._q0,
-            *ik.scratch[m],
-            out,
+            J, xd, q, ik.damped, self.lo, self.hi, self._scratch[m], out
         )
         if status == SOLVE_FAILED:
             out[:] = 0.0
@@ -255,26 +252,16 @@ class FlaccoController:
 
     def _avoidance(self, kin: Kinematics, cloud: ObstacleCloud, xd: FloatArray) -> None:
         """Tighten ``lo``/``hi`` from the body and add the EE repulsion to ``xd``."""
-        cfg, body = self.config, self.body
+        body = self.body
         body.update(kin)
         points = cloud.points[: cloud.n]
         prox = body.closest(points, 1)
         n_near, dmin, ee_near = _body_bounds(
-            prox.distance,
-            self._fixed_inf,
-            self._ee,
-            cfg.rho,
-            cfg.alpha,
-            cfg.v_max,
-            prox.normal,
-            prox.point,
+            prox.arrays,
             body.joint_jacobians,
             body.column_mask,
-            self._vj,
-            cfg.sign_tolerance,
-            self._d,
-            self._rows,
-            self._cand,
+            self._params,
+            self._bounds,
             self.lo,
             self.hi,
         )
@@ -291,19 +278,15 @@ class FlaccoController:
         body model's projection from :meth:`BodyModel.closest` (one point per capsule leaves it
         intact). The repulsion is added to ``xd[:3]``.
         """
-        body, cfg = self.body, self.config
+        body = self.body
         zc, d2 = body.last_projection
         _repulsion(
             self._ee,
             zc,
             d2,
             body.feature_rows(len(points)),
-            body.center,
-            body.axis,
-            body.radius,
-            cfg.rho,
-            cfg.alpha,
-            cfg.v_max,
+            body.capsules,
+            self._params,
             self.repulsion,
             xd,
         )
@@ -323,31 +306,23 @@ def _magnitude(d: float, rho: float, alpha: float, v_max: float) -> float:
 
 @kernel
 def _body_bounds(
-    distance: FloatArray,
-    fixed_inf: FloatArray,
-    ee: IntArray,
-    rho: float,
-    alpha: float,
-    v_max: float,
-    normal: FloatArray,
-    point: FloatArray,
+    prox: ProximityArrays,
     jac: FloatArray,
     mask: FloatArray,
-    vj: FloatArray,
-    tol: float,
-    d: FloatArray,
-    rows: FloatArray,
-    cand: FloatArray,
+    params: FlaccoParams,
+    body: BodyBounds,
     lo: FloatArray,
     hi: FloatArray,
 ) -> tuple[int, float, bool]:
     """Eqs. 8-10: tighten ``lo``/``hi`` by every movable capsule's nearest point within rho.
 
-    ``distance``, ``normal``, ``point`` are the :class:`Proximity` arrays of ``closest(., 1)``;
-    ``d``, ``rows`` (the approach rows ``n^T J_c`` of the capsules within rho) and ``cand``
-    (2, nv) are scratch. Returns (capsules within rho, smallest movable distance, an EE capsule
-    is within rho).
+    ``prox`` holds the :class:`Proximity` arrays of ``closest(., 1)``, ``jac`` and ``mask`` the
+    body's joint Jacobians and column mask. Returns (capsules within rho, smallest movable
+    distance, an EE capsule is within rho).
     """
+    _, distance, normal, point, _ = prox
+    rho, alpha, v_max, tol = params
+    fixed_inf, ee, vj, d, rows, cand = body
     n_near = 0
     dmin = math.inf
     for i in range(d.shape[0]):
@@ -371,20 +346,16 @@ def _body_bounds(
         if not d[i] < rho:
             continue
         risk = _magnitude(d[i], rho, alpha, v_max) * (1.0 / v_max)  # r = v(d)/V_max
-        nx, ny, nz = normal[i, 0, 0], normal[i, 0, 1], normal[i, 0, 2]
-        cx, cy, cz = point[i, 0, 0], point[i, 0, 1], point[i, 0, 2]
-        w3 = cy * nz - cz * ny
-        w4 = cz * nx - cx * nz
-        w5 = cx * ny - cy * nx
+        w = approach_wrench(
+            normal[i, 0, 0],
+            normal[i, 0, 1],
+            normal[i, 0, 2],
+            point[i, 0, 0],
+            point[i, 0, 1],
+            point[i, 0, 2],
+        )
         for c in range(nv):
-            s = (
-                nx * jac[0, c]
-                + ny * jac[1, c]
-                + nz * jac[2, c]
-                + w3 * jac[3, c]
-                + w4 * jac[4, c]
-                + w5 * jac[5, c]
-            ) * mask[i, c]
+            s = wrench_dot(w, jac, c) * mask[i, c]
             rows[i, c] = s
             bound = vj[c] * (1.0 - risk)  # V_i (1 - r)
             if s > tol and bound < cand[0, c]:
@@ -405,12 +376,8 @@ def _repulsion(
     zc: FloatArray,
     d2: FloatArray,
     feat: FloatArray,
-    center: FloatArray,
-    axis: FloatArray,
-    radius: FloatArray,
-    rho: float,
-    alpha: float,
-    v_max: float,
+    caps: Capsules,
+    params: FlaccoParams,
     repulsion: FloatArray,
     xd: FloatArray,
 ) -> None:
@@ -420,6 +387,8 @@ def _repulsion(
     ``S1 = sum v' o``, ``Sz = sum v' zc``) is ``sum v n_o``; the sum over the capsules, scaled
     to the largest ``v`` and reversed, is the repulsion, also added to ``xd[:3]``.
     """
+    center, axis, _, radius = caps
+    rho, alpha, v_max, _ = params
     vmag = 0.0
     tx = 0.0
     ty = 0.0

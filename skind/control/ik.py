@@ -16,12 +16,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from hal.jit import fields
 from hal.types import FloatArray
 from skind.config import IkConfig, JointLimits
 from skind.config.control import JointBoxConfig
 from skind.control.base import ControlStatus, JointVelocityBox
 from skind.control.kernels import LAMBDA_FLOOR as LAMBDA_FLOOR
-from skind.control.kernels import ik_command, solve_damped
+from skind.control.kernels import DampedLs, Scratch, ik_command, solve_damped
 from skind.control.task import TaskRef
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics
@@ -44,6 +45,8 @@ class IkController:
         damping: lambda of the last call.
         null_scale: (7,) ``qdot0 = null_scale (q - q_mid)``.
         scratch: per task size m, the (m, m) and (m,) buffers of the solve.
+        damped: ``(q_mid, null_scale, lambda0, w0)`` as the kernels take it
+            (:class:`~skind.control.kernels.DampedLs`).
 
     """
 
@@ -74,6 +77,8 @@ class IkController:
         self._jt = {3: self._J6[:3], 6: self._J6}
         self.scratch = {m: (np.zeros((m, m)), np.zeros(m)) for m in (3, 6)}
         self._q0 = np.zeros(n)
+        self.damped = fields(DampedLs(self.q_mid, self.null_scale, self.lambda0, self.w0))
+        self._scratch = {m: fields(Scratch(self._q0, A, r)) for m, (A, r) in self.scratch.items()}
         self.jacobian: FloatArray = self._J6[:3]
         self.manipulability = 0.0
         self.damping = 0.0
@@ -90,15 +95,9 @@ class IkController:
                 self._jt[m],
                 xdot[:m],
                 self.q_mid,
-                self.q_mid,
-                self.null_scale,
-                self.lambda0,
-                self.w0,
-                self.box.table,
-                self.box.inv_period,
-                self.box.bounds,
-                self._q0,
-                *self.scratch[m],
+                self.damped,
+                self.box.struct,
+                self._scratch[m],
                 out,
             )
         self.box.bounds[:] = 0.0
@@ -141,21 +140,8 @@ class IkController:
         """Write the IK joint velocity (rad/s) into ``out``; see :class:`Controller`."""
         J = self.task_jacobian(kin, task)
         m = len(J)
-        box = self.box
         ok, self.manipulability, self.damping = ik_command(
-            J,
-            task.xdot,
-            q,
-            self.q_mid,
-            self.null_scale,
-            self.lambda0,
-            self.w0,
-            box.table,
-            box.inv_period,
-            box.bounds,
-            self._q0,
-            *self.scratch[m],
-            out,
+            J, task.xdot, q, self.damped, self.box.struct, self._scratch[m], out
         )
         if not ok:
             out[:] = 0.0

@@ -1,19 +1,18 @@
-"""The control kernels that call one another (numba, see :mod:`hal.jit`).
+"""The joint-space kernels of the ``none`` and ``flacco`` commands (numba, see :mod:`hal.jit`).
 
-numba's on-disk cache of a kernel is invalidated when the kernel's own source file changes, not
-when a kernel it calls from another file does; so every kernel that calls another lives here,
-next to the kernels it calls (and the constants they read, which numba freezes into the
-compiled code). Self-contained kernels stay in their modules (the body model's queries, the QP
-rows, the limiter). Arrays are float64; nothing here allocates but :func:`sns`.
-
-* the joint-velocity box (:class:`~skind.control.base.JointVelocityBox`);
-* the damped least-squares solve and one ``none`` command (:mod:`skind.control.ik`);
+* the joint-velocity box (:class:`~skind.control.base.JointVelocityBox`), :class:`Box`;
+* the damped least-squares solve and one ``none`` command (:mod:`skind.control.ik`),
+  :class:`DampedLs`;
 * the ``flacco`` command: bounded centring, the solve, Saturation in the Null Space.
+
+Arrays are float64; nothing here allocates but :func:`sns`. Systems are solved by
+:func:`skind.model.linalg.lu_solve`.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,16 +32,53 @@ SOLVE_FAILED = 1
 SINGULAR = 2
 NOT_FINITE = 3
 
+
+class Box(NamedTuple):
+    """A :class:`~skind.control.base.JointVelocityBox` as the kernels read it."""
+
+    #: (5, n) rows ``[q_max; q_min; 2 A; V; 1/V]``
+    table: FloatArray
+    #: ``1/T`` (1/s)
+    inv_period: float
+    #: (2, n) rows ``[lo; hi]`` (rad/s), written by :func:`box_update`
+    bounds: FloatArray
+
+
+class DampedLs(NamedTuple):
+    """The damped least-squares parameters of :class:`~skind.control.ik.IkController`."""
+
+    #: (n,) joint-range centres (rad)
+    q_mid: FloatArray
+    #: (n,) ``qdot0 = null_scale (q - q_mid)`` (1/s)
+    null_scale: FloatArray
+    #: damping ``lambda0``
+    lambda0: float
+    #: manipulability below which the damping acts
+    w0: float
+
+
+class Scratch(NamedTuple):
+    """Buffers of one solve for a task of size m."""
+
+    #: (n,) the null-space velocity
+    q0: FloatArray
+    #: (m, m) the system matrix
+    A: FloatArray
+    #: (m,) the right-hand side
+    r: FloatArray
+
+
 # -- the joint-velocity box --------------------------------------------------------------------
 
 
 @kernel
-def box_update(q: FloatArray, table: FloatArray, inv_period: float, bounds: FloatArray) -> None:
+def box_update(q: FloatArray, box: Box) -> None:
     """:meth:`JointVelocityBox.update` on its ``table`` and ``bounds`` (a compiled kernel).
 
     Per joint and side the smallest of the one-period reach ``dist/T``, the stopping bound
     ``sqrt(2 A dist)`` and ``V``, with ``dist`` the distance to the limit clamped at 0.
     """
+    table, inv_period, bounds = box
     for c in range(q.shape[0]):
         for side in range(2):
             dist = table[0, c] - q[c] if side == 0 else q[c] - table[1, c]
@@ -56,8 +92,9 @@ def box_update(q: FloatArray, table: FloatArray, inv_period: float, bounds: Floa
 
 
 @kernel
-def box_saturate(v: FloatArray, table: FloatArray, bounds: FloatArray) -> None:
+def box_saturate(v: FloatArray, box: Box) -> None:
     """:meth:`JointVelocityBox.saturate` on its ``table`` and ``bounds`` (a compiled kernel)."""
+    table, _, bounds = box
     peak = 0.0
     for c in range(v.shape[0]):
         r = abs(v[c]) * table[4, c]
@@ -162,25 +199,20 @@ def ik_command(
     J: FloatArray,
     xdot: FloatArray,
     q: FloatArray,
-    q_mid: FloatArray,
-    null_scale: FloatArray,
-    lambda0: float,
-    w0: float,
-    table: FloatArray,
-    inv_period: float,
-    bounds: FloatArray,
-    q0: FloatArray,
-    A: FloatArray,
-    r: FloatArray,
+    ls: DampedLs,
+    box: Box,
+    scratch: Scratch,
     out: FloatArray,
 ) -> tuple[bool, float, float]:
     """One :meth:`IkController.compute` after the Jacobian: centring, solve, box, saturation."""
+    q_mid, null_scale, lambda0, w0 = ls
+    q0, A, r = scratch
     for c in range(q.shape[0]):
         q0[c] = (q[c] - q_mid[c]) * null_scale[c]
     ok, w, lam = solve_damped(J, xdot, q0, lambda0, w0, A, r, out)
     if ok:
-        box_update(q, table, inv_period, bounds)
-        box_saturate(out, table, bounds)
+        box_update(q, box)
+        box_saturate(out, box)
     return ok, w, lam
 
 
@@ -190,9 +222,7 @@ def ik_command(
 @kernel
 def flacco_start(
     q: FloatArray,
-    table: FloatArray,
-    inv_period: float,
-    bounds: FloatArray,
+    box: Box,
     lo: FloatArray,
     hi: FloatArray,
     xdot: FloatArray,
@@ -200,7 +230,8 @@ def flacco_start(
     repulsion: FloatArray,
 ) -> None:
     """The box at ``q`` as the first ``lo``/``hi``, the task twist into ``xd``, no repulsion."""
-    box_update(q, table, inv_period, bounds)
+    box_update(q, box)
+    bounds = box[2]
     for c in range(q.shape[0]):
         lo[c] = bounds[0, c]
         hi[c] = bounds[1, c]
@@ -215,15 +246,10 @@ def flacco_command(
     J: FloatArray,
     xd: FloatArray,
     q: FloatArray,
-    q_mid: FloatArray,
-    null_scale: FloatArray,
-    lambda0: float,
-    w0: float,
+    ls: DampedLs,
     lo: FloatArray,
     hi: FloatArray,
-    q0: FloatArray,
-    A: FloatArray,
-    r: FloatArray,
+    scratch: Scratch,
     out: FloatArray,
 ) -> tuple[int, float, float, float, int]:
     """Centring clipped to the bounds, the damped IK, then SNS if it leaves the bounds.
@@ -231,6 +257,8 @@ def flacco_command(
     Returns (0 or one of ``SOLVE_FAILED``, ``SINGULAR``, ``NOT_FINITE``, manipulability,
     lambda, task scale, saturated joints).
     """
+    q_mid, null_scale, lambda0, w0 = ls
+    q0, A, r = scratch
     n = q.shape[0]
     for c in range(n):
         v = (q[c] - q_mid[c]) * null_scale[c]
