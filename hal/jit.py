@@ -1,10 +1,10 @@
 """Compiled numeric kernels (numba), typed for mypy: the one decorator every layer uses.
 
 The loop's hot spots (capsule proximity, skin localization, the emulator's ray bookkeeping) are
-tight loops over a few hundred points; as numpy expressions each costs microseconds of dispatch,
-dozens of calls per cycle. Compiled with numba they run as one call each. Kernels are nopython,
-release the GIL and are cached on disk. ``NUMBA_DISABLE_JIT=1`` runs them as plain Python (same
-results).
+tight loops over a few hundred points; as numpy expressions they are dozens of small calls per
+cycle, each dominated by its dispatch. Compiled with numba they run as one call each. Kernels
+are nopython, release the GIL and are cached on disk. ``NUMBA_DISABLE_JIT=1`` runs them as plain
+Python (same results).
 
 **Cache key.** numba invalidates a cached kernel only when its own source file changes: a kernel
 that calls a kernel of another file (or reads a constant from it, frozen into the machine code)
@@ -20,8 +20,8 @@ keep their own).
 
 **Structures.** Kernels with many inputs take them grouped in ``typing.NamedTuple`` structures
 built once at construction time; they cross into compiled code as plain tuples (:func:`fields`),
-because numba types a plain tuple argument in C but a named tuple in Python on every call
-(about a microsecond each). Kernels unpack them by position, in field order.
+because numba types a plain tuple argument in C but a named tuple in Python, on every call.
+Kernels unpack them by position, in field order.
 """
 
 from __future__ import annotations

@@ -6,8 +6,8 @@
 ``w0``, else 0, plus a 1e-12 floor that only keeps the solve defined at an exact singularity
 with ``lambda0 = 0`` (the solve, the centring and the box are one compiled kernel,
 :func:`skind.control.kernels.ik_command`). ``qdot0 = -k grad H`` with the joint-range cost
-``H = 1/(2n) sum(((q_i - qmid_i)/(q_max_i - q_min_i))^2)``: ``k > 0`` moves away from the limits
-(the seed's listing adds the gradient, which drives toward them). ``J`` is the 3x7 position
+``H = 1/(2n) sum(((q_i - qmid_i)/(q_max_i - q_min_i))^2)``: ``k > 0`` descends ``H``, away from
+the limits (adding the gradient would drive toward them). ``J`` is the 3x7 position
 Jacobian of the tool for a position-only task, else its 6x7 Jacobian (base-frame axes). The
 result is brought into the :class:`JointVelocityBox`.
 """

@@ -40,9 +40,9 @@ Floor: the plane ``floor_z`` (the table the arm stands on) is not perceived (the
 floor readings) but known; :class:`~skind.control.floor.FloorPoints` adds it to the cloud as one
 static point under each movable capsule within ``d_influence`` of it (as the point measures),
 ``d_safe - floor_clearance`` below the plane, so the same dampers keep every capsule
-``floor_clearance`` above it. (Points only for capsules within 11 cm of the floor, tried to save
-proximity work, let a fast dodge (1 m/s down) overshoot into it: the damper must act as early
-as for any obstacle.) ``min_distance`` stays the distance to perceived points.
+``floor_clearance`` above it. Every capsule within ``d_influence`` gets its point, so that the
+damper acts as early as for any obstacle (a fast dodge toward the floor must be slowed in
+time). ``min_distance`` stays the distance to perceived points.
 
 Numerics: the solved problem uses unit rows (each row and its bound divided by the row's norm,
 an equivalent problem); a row no joint can act on is dropped. The solver is warm-started from

@@ -196,7 +196,7 @@ class Kinematics:
         return res
 
     def manipulability(self, J: FloatArray | None = None) -> float:
-        """Yoshikawa manipulability ``sqrt(det(J J^T))`` (the seed's sqrt(J^T J) is a typo)."""
+        """Yoshikawa manipulability ``sqrt(det(J J^T))`` of the tool Jacobian, or of ``J``."""
         if J is None:
             J = self.tool_jacobian()
         return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
