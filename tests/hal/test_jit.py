@@ -7,6 +7,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from typing import Any, cast
 
 import numba
 
@@ -102,5 +103,5 @@ def test_structures_cross_as_plain_tuples() -> None:
     plain = fields(Pair(3.0, 1.0))
     assert type(plain) is tuple and plain == (3.0, 1.0)
     assert diff(plain) == 2.0
-    if not numba.config.DISABLE_JIT:
-        assert [str(t) for t in diff.signatures[0]] == ["UniTuple(float64 x 2)"]
+    if not cast(Any, numba.config).DISABLE_JIT:
+        assert [str(t) for t in cast(Any, diff).signatures[0]] == ["UniTuple(float64 x 2)"]

@@ -11,7 +11,15 @@ from skind.config import IkConfig, JointLimits
 from skind.config.control import QpConfig
 from skind.control.base import JointVelocityBox
 from skind.control.ik import LAMBDA_FLOOR, IkController
-from skind.control.qp import _SLACK_MAX, Cost, QpController, Rows, _shortfall, _slack_problem
+from skind.control.qp import (
+    _SLACK_MAX,
+    Cost,
+    QpController,
+    Relaxed,
+    Rows,
+    _shortfall,
+    _slack_problem,
+)
 from skind.control.task import TaskRef
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics
@@ -346,7 +354,8 @@ def test_relaxed_problem_matches_numpy() -> None:
         Hz, gz, Cz = np.full((nz, nz), 7.0), np.full(nz, 7.0), np.full((m, nz), 7.0)
         uz, lz, hz = np.zeros(m), np.full(nz, 7.0), np.full(nz, 7.0)
         rows = Rows(C, u, np.zeros(m), norm, np.zeros(m, dtype=bool))
-        _slack_problem(fields(Cost(H, g)), fields(rows), lo, hi, 0.5, (Hz, gz, Cz, uz, lz, hz))
+        relaxed = fields(Relaxed(Hz, gz, Cz, uz, lz, hz))
+        _slack_problem(fields(Cost(H, g)), fields(rows), lo, hi, 0.5, relaxed)
         np.testing.assert_array_equal(Hz[:nv, :nv], H)
         np.testing.assert_array_equal(gz[:nv], g)
         np.testing.assert_array_equal(Cz[:, :nv], C)
