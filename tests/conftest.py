@@ -10,8 +10,7 @@ import pytest
 from can.interfaces import virtual
 
 from hal.sim.world import SimWorld
-from skind.config import IkConfig, JointLimits, RobotConfig
-from skind.config.control import BodyConfig
+from skind.config import BodyConfig, IkConfig, JointLimits, RobotConfig
 from skind.model.kinematics import Kinematics, resolve_urdf
 from skind.perception.layout import SkinConfig
 from skind.runtime.builder import sensing_proxy

@@ -1,4 +1,4 @@
-"""The base of every configuration model (shared by skind.config and the sections it imports)."""
+"""The base of every configuration model, its vector types, and error-location formatting."""
 
 from __future__ import annotations
 

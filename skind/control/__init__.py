@@ -6,5 +6,5 @@ Every controller follows :class:`~skind.control.base.Controller`: once per cycle
 :class:`~skind.control.base.ControlStatus`.
 
 Build one with :func:`skind.control.factory.make_controller`. This package module imports
-nothing, so that ``skind.config`` can import ``skind.config.control`` without an import cycle.
+nothing, so that importing one controller module does not import them all.
 """

@@ -8,8 +8,7 @@ from typing import Protocol
 import numpy as np
 
 from hal.types import FloatArray
-from skind.config import JointLimits
-from skind.config.control import JointBoxConfig
+from skind.config import JointBoxConfig, JointLimits
 from skind.control.kernels import box_saturate, box_update
 from skind.control.task import TaskRef
 from skind.model.kinematics import Kinematics

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from skind.config import IkConfig, JointLimits
-from skind.config.control import (
+from skind.config import (
     PANDA_CAPSULES,
     BodyConfig,
     CapsuleConfig,
     FlaccoConfig,
+    IkConfig,
     JointBoxConfig,
+    JointLimits,
     QpConfig,
 )
 from skind.control.base import Controller, ControlStatus, JointVelocityBox

@@ -32,8 +32,7 @@ import numpy as np
 
 from hal.jit import kernel
 from hal.types import FloatArray, IntArray
-from skind.config import IkConfig, JointLimits
-from skind.config.control import BodyConfig, FlaccoConfig, JointBoxConfig
+from skind.config import BodyConfig, FlaccoConfig, IkConfig, JointBoxConfig, JointLimits
 from skind.control.base import ControlStatus
 from skind.control.ik import IkController
 from skind.control.kernels import NOT_FINITE, SINGULAR, SOLVE_FAILED, flacco_command, flacco_start

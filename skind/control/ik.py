@@ -17,8 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from hal.types import FloatArray
-from skind.config import IkConfig, JointLimits
-from skind.config.control import JointBoxConfig
+from skind.config import IkConfig, JointBoxConfig, JointLimits
 from skind.control.base import ControlStatus, JointVelocityBox
 from skind.control.kernels import LAMBDA_FLOOR as LAMBDA_FLOOR
 from skind.control.kernels import ik_command, solve_damped

@@ -75,8 +75,7 @@ from proxsuite import proxqp
 
 from hal.jit import kernel
 from hal.types import BoolArray, FloatArray
-from skind.config import IkConfig, JointLimits
-from skind.config.control import BodyConfig, JointBoxConfig, QpConfig
+from skind.config import BodyConfig, IkConfig, JointBoxConfig, JointLimits, QpConfig
 from skind.control.base import ControlStatus
 from skind.control.floor import FloorPoints
 from skind.control.ik import IkController

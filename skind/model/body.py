@@ -30,7 +30,7 @@ import numpy as np
 
 from hal.jit import kernel
 from hal.types import BoolArray, FloatArray, IntArray
-from skind.config.control import BodyConfig
+from skind.config.robot import BodyConfig
 from skind.model.kinematics import Kinematics
 
 #: doubles per pinocchio SE3 in ``data.oMi``: a column-major 3x3 rotation, then the translation.

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hal.types import BoolArray, FloatArray
-from skind.config.control import BodyConfig
+from skind.config import BodyConfig
 from skind.perception.localizer import CapsuleSelfFilter
 
 if TYPE_CHECKING:

@@ -14,8 +14,7 @@ import numpy as np
 
 from hal.interface import ArmBackend, RobotSpec
 from hal.registry import backend_class
-from skind.config import SkindConfig
-from skind.config.control import BodyConfig
+from skind.config import BodyConfig, SkindConfig
 from skind.control.base import Controller, ControlStatus
 from skind.control.factory import make_controller
 from skind.control.limiter import Limiter

@@ -14,7 +14,7 @@ from drivers.skin_can import DIST_FAULT, FrameType, encode_prox, split_id
 from hal.sim.emulator import EmulatedUnit, SkinEmulator, open_emulator_buses
 from hal.sim.world import SimWorld
 from hal.skin import SkinSource
-from skind.config.control import BodyConfig
+from skind.config import BodyConfig
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics, resolve_urdf
 from skind.perception.layout import (

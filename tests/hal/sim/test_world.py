@@ -9,8 +9,7 @@ import pybullet as pb
 import pytest
 
 from hal.sim.world import SensingWorld, SimWorld
-from skind.config import PANDA_Q_READY
-from skind.config.control import BodyConfig
+from skind.config import PANDA_Q_READY, BodyConfig
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics, resolve_urdf
 from skind.runtime.builder import sensing_proxy

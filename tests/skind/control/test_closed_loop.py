@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from hal.types import FloatArray
-from skind.config import IkConfig, RobotConfig
-from skind.config.control import QpConfig
+from skind.config import IkConfig, QpConfig, RobotConfig
 from skind.control.base import Controller, ControlStatus
 from skind.control.factory import make_controller
 from skind.control.task import TaskRef

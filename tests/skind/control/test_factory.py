@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from skind.config import IkConfig, JointLimits
-from skind.config.control import QpConfig
+from skind.config import IkConfig, JointLimits, QpConfig
 from skind.control.base import ControlStatus
 from skind.control.factory import CONTROLLER_KINDS, make_controller
 from skind.control.task import TaskRef

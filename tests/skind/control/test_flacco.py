@@ -7,8 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from skind.config import IkConfig, JointLimits
-from skind.config.control import FlaccoConfig
+from skind.config import FlaccoConfig, IkConfig, JointLimits
 from skind.control.base import ControlStatus
 from skind.control.flacco import FlaccoController, flacco_magnitude, sns
 from skind.control.ik import IkController

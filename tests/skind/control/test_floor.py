@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from skind.config import IkConfig, JointLimits
-from skind.config.control import QpConfig
+from skind.config import IkConfig, JointLimits, QpConfig
 from skind.control.base import ControlStatus
 from skind.control.floor import FLOOR_ID, FloorPoints
 from skind.control.qp import QpController

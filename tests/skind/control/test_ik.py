@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from hal.types import FloatArray
-from skind.config import IkConfig, JointLimits
-from skind.config.control import JointBoxConfig
+from skind.config import IkConfig, JointBoxConfig, JointLimits
 from skind.control.base import ControlStatus, JointVelocityBox
 from skind.control.ik import IkController
 from skind.control.task import TaskRef

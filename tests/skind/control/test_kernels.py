@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from hal.types import FloatArray
-from skind.config import IkConfig, JointLimits
-from skind.config.control import QpConfig
+from skind.config import IkConfig, JointLimits, QpConfig
 from skind.control.base import JointVelocityBox
 from skind.control.ik import LAMBDA_FLOOR, IkController
 from skind.control.qp import _SLACK_MAX, QpController, _shortfall, _slack_problem
@@ -447,7 +446,7 @@ def test_sns_of_a_singular_system_raises_as_numpy() -> None:
 def test_flacco_bounds_and_repulsion_match_numpy(
     kin: Kinematics, limits: JointLimits, ik_config: IkConfig
 ) -> None:
-    from skind.config.control import FlaccoConfig
+    from skind.config import FlaccoConfig
     from skind.control.flacco import FlaccoController, flacco_magnitude
 
     cfg = FlaccoConfig()

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from hal.types import FloatArray
-from skind.config import IkConfig, JointLimits
-from skind.config.control import JointBoxConfig, QpConfig
+from skind.config import IkConfig, JointBoxConfig, JointLimits, QpConfig
 from skind.control.base import ControlStatus
 from skind.control.ik import IkController
 from skind.control.qp import CLOSE_BAND, RELAX_FLOOR, QpController

@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 from hal.types import FloatArray
-from skind.config import JointLimits
-from skind.config.control import PANDA_CAPSULES, BodyConfig, CapsuleConfig
+from skind.config import PANDA_CAPSULES, BodyConfig, CapsuleConfig, JointLimits
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics, rpy_matrix
 from tests.support import random_q, sphere_points

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from skind.config.control import BodyConfig, CapsuleConfig
+from skind.config import BodyConfig, CapsuleConfig
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics
 from skind.perception.layout import ResolvedLayout, SkinConfig, resolve_layout

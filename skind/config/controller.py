@@ -1,69 +1,15 @@
-"""Configuration of the avoidance controllers and of the robot's body model.
+"""Section ``[controller]``: the controller kind and its IK, goal, box, QP and Flacco settings.
 
-Frozen pydantic models on :class:`skind.config.base.Model` (unknown keys refused, no NaN).
-Lengths in metres, speeds in m/s or rad/s, capsule coordinates in their link's frame.
+Lengths in metres, speeds in m/s or rad/s.
 """
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field, model_validator
 
-from skind.config.base import Model, PositiveFloat, Vec3
-
-
-class CapsuleConfig(Model):
-    """One capsule of the body model: the segment ``a``-``b`` swept by a sphere of ``radius``.
-
-    Attributes:
-        link: URDF link (or frame) the capsule is fixed to.
-        a: first segment end (m), link frame.
-        b: second segment end (m), link frame.
-        radius: sphere radius (m); must contain the link's collision geometry.
-
-    """
-
-    link: str
-    a: Vec3
-    b: Vec3
-    radius: PositiveFloat
-
-
-def _capsule(link: str, a: Vec3, b: Vec3, radius: float) -> CapsuleConfig:
-    return CapsuleConfig(link=link, a=a, b=b, radius=radius)
-
-
-#: Capsules of the Franka Panda in pybullet_data's ``franka_panda/panda.urdf``. Each was fitted
-#: (minimum volume) to the vertices of the link's collision mesh, whose convex hull is what
-#: pybullet collides with; the radius is the fitted one plus 3 mm, rounded up to the mm. The
-#: fingers get their own capsule on the hand, covering every opening 0..0.04 m. ``panda_link0``
-#: is fixed (no avoidance rows) but keeps the self-filter from seeing the base as an obstacle.
-PANDA_CAPSULES: tuple[CapsuleConfig, ...] = (
-    _capsule("panda_link0", (-0.001, 0.000, 0.051), (-0.057, 0.000, 0.020), 0.109),
-    _capsule("panda_link1", (0.000, -0.054, 0.003), (0.000, 0.000, -0.140), 0.080),
-    _capsule("panda_link2", (0.000, -0.001, 0.053), (0.000, -0.140, 0.000), 0.081),
-    _capsule("panda_link3", (0.083, 0.043, 0.001), (-0.001, 0.000, -0.081), 0.073),
-    _capsule("panda_link4", (0.007, -0.007, 0.046), (-0.083, 0.084, 0.001), 0.073),
-    _capsule("panda_link5", (0.001, 0.011, -0.245), (0.000, 0.066, 0.015), 0.071),
-    _capsule("panda_link6", (0.084, 0.007, 0.001), (0.018, 0.015, 0.002), 0.079),
-    _capsule("panda_link7", (0.034, 0.034, 0.077), (-0.005, -0.005, 0.074), 0.053),
-    _capsule("panda_hand", (-0.001, -0.074, 0.022), (0.000, 0.060, 0.031), 0.053),
-    _capsule("panda_hand", (0.000, -0.059, 0.084), (0.000, 0.059, 0.084), 0.032),
-)
-
-
-class BodyConfig(Model):
-    """The robot body as capsules (control geometry for avoidance and the self-filter)."""
-
-    capsules: tuple[CapsuleConfig, ...] = PANDA_CAPSULES
-    #: skin points within this distance (m) of a capsule's surface count as the robot itself
-    #: and are dropped (the capsules already contain the collision meshes; this covers noise).
-    self_filter_margin: float = Field(default=0.005, ge=0.0, le=0.05)
-
-    @model_validator(mode="after")
-    def _check(self) -> BodyConfig:
-        if not self.capsules:
-            raise ValueError("capsules: at least one capsule is needed")
-        return self
+from skind.config.base import Model, PositiveFloat
 
 
 class JointBoxConfig(Model):
@@ -100,8 +46,8 @@ class QpConfig(Model):
     #: approach rates slower than this (m/s) are not held (range noise: 2 mm over a 20 ms
     #: reading period is 0.14 m/s before smoothing).
     rate_floor: float = Field(default=0.3, ge=0.0)
-    #: the same once a capsule is more than 1 cm inside d_safe: an obstacle that keeps closing
-    #: in there (a 0.28 m/s sphere chasing the hand gives estimates of 0-0.26 m/s) is held.
+    #: the same once a capsule is more than 1 cm inside d_safe: there an obstacle that keeps
+    #: closing in gives slow, noisy rate estimates, and these are held too.
     rate_floor_close: float = Field(default=0.1, ge=0.0)
     #: damper gain xi (m/s): allowed approach speed is xi (d - d_s) / (d_i - d_s).
     xi: PositiveFloat = 1.0
@@ -117,7 +63,7 @@ class QpConfig(Model):
     #: proxsuite outer-iteration cap per solve; reaching it counts as a failed solve.
     max_iter: int = Field(default=20, ge=1)
     #: proxsuite inner-iteration cap per outer iteration: a solve does at most
-    #: ``max_iter * max_iter_in`` Newton steps (5-10 us each).
+    #: ``max_iter * max_iter_in`` Newton steps.
     max_iter_in: int = Field(default=5, ge=1)
     #: Newton steps per cycle over all its solves (hard, relaxed, hold); when they are spent
     #: the cycle takes what it has or stops. Bounds the solver's time per cycle.
@@ -153,3 +99,40 @@ class FlaccoConfig(Model):
     joint_speed_fraction: float = Field(default=1.0, gt=0.0, le=1.0)
     #: |(J_p^T n)_i| (m/rad) below which joint i counts as not moving the point.
     sign_tolerance: PositiveFloat = 1e-6
+
+
+class IkConfig(Model):
+    """Damped pseudoinverse IK with null-space joint-limit avoidance (controller ``none``)."""
+
+    #: Cartesian position gain (1/s): commanded EE velocity = gain * error, capped.
+    position_gain: PositiveFloat = 3.0
+    orientation_gain: PositiveFloat = 3.0
+    #: damping: lambda = lambda0 * (1 - w/w0)^2 when manipulability w < w0.
+    damping_lambda0: float = Field(default=0.05, ge=0.0)
+    damping_w0: PositiveFloat = 0.02
+    #: null-space joint-centering gain k (qdot0 = -k grad H), k > 0 moves away from limits.
+    null_gain: float = Field(default=1.0, ge=0.0)
+    #: default and maximum end-effector speed (m/s); a goal's max_speed is capped by the latter.
+    default_speed: PositiveFloat = 0.25
+    max_speed: PositiveFloat = 0.5
+    max_angular_speed: PositiveFloat = 1.0
+
+
+class GoalConfig(Model):
+    """When a goal counts as reached."""
+
+    tolerance: PositiveFloat = 0.005
+    orientation_tolerance: PositiveFloat = 0.02
+    #: joint speed (rad/s) under which the arm counts as settled.
+    settle_speed: PositiveFloat = 0.02
+
+
+class ControllerConfig(Model):
+    """Which controller computes the joint-velocity command."""
+
+    kind: Literal["none", "qp", "flacco"] = "qp"
+    ik: IkConfig = IkConfig()
+    goal: GoalConfig = GoalConfig()
+    qp: QpConfig = QpConfig()
+    flacco: FlaccoConfig = FlaccoConfig()
+    box: JointBoxConfig = JointBoxConfig()
