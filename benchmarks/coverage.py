@@ -63,7 +63,7 @@ def main() -> None:
     kin = Kinematics(r.urdf, r.joints, r.tool.link, r.tool.xyz, r.tool.rpy)
     body = BodyModel(kin, r.body)
     loc = Localizer(lay, kin)
-    world = SimWorld(resolve_urdf(r.urdf), r.joints, list(r.q_home), kinematic=True)
+    world = SimWorld(resolve_urdf(r.sim_urdf), r.joints, list(r.q_home), kinematic=True)
     c = world.client
     R = args.radius
     shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=R, physicsClientId=c)

@@ -14,7 +14,7 @@ from skind.config import BodyConfig, IkConfig, JointLimits, RobotConfig
 from skind.model.kinematics import Kinematics, resolve_urdf
 from skind.perception.layout import SkinConfig
 from skind.runtime.builder import sensing_proxy
-from tests.support import JOINTS, Q_HOME, URDF, unique_channels
+from tests.support import JOINTS, Q_HOME, SIM_URDF, unique_channels
 
 
 @pytest.fixture(scope="session")
@@ -60,7 +60,7 @@ def rays(request: pytest.FixtureRequest) -> str:
 @pytest.fixture
 def world(kin: Kinematics) -> Iterator[SimWorld]:
     """A kinematic world with a sensing world whose robot is the daemon's capsule proxy."""
-    w = SimWorld(resolve_urdf(URDF), JOINTS, Q_HOME.tolist(), kinematic=True)
+    w = SimWorld(resolve_urdf(SIM_URDF), JOINTS, Q_HOME.tolist(), kinematic=True)
     w.enable_sensing(sensing_proxy(BodyConfig(), kin, w.link_index))
     try:
         yield w

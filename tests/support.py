@@ -16,7 +16,9 @@ DATA = ROOT / "tests" / "data"
 
 #: control period of the tests (s)
 PERIOD = 0.001
-URDF = "pybullet_data:franka_panda/panda.urdf"
+#: the kinematic model the daemon uses, and the URDF (with meshes) the simulators load
+URDF = "skind:panda"
+SIM_URDF = "pybullet_data:franka_panda/panda.urdf"
 JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 Q_HOME = np.array(PANDA_Q_READY)
 

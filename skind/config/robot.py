@@ -115,8 +115,13 @@ class RobotConfig(Model):
     """The arm: its model, joints, tool frame and limits."""
 
     name: str = Field(default="panda", pattern=r"^[A-Za-z0-9_\-]+$")
-    #: URDF path; ``pybullet_data:REL`` means REL inside the pybullet_data package.
-    urdf: str = "pybullet_data:franka_panda/panda.urdf"
+    #: URDF of the kinematic model (pinocchio); ``skind:NAME`` is robot NAME's packaged model
+    #: (no meshes), ``pybullet_data:REL`` is REL inside the pybullet_data package, anything
+    #: else a file path.
+    urdf: str = "skind:panda"
+    #: URDF the simulators load (same schemes): pybullet_data's Panda, with meshes. Its frames
+    #: must be placed as in ``urdf``.
+    sim_urdf: str = "pybullet_data:franka_panda/panda.urdf"
     joints: tuple[str, ...] = PANDA_JOINTS
     tool: ToolFrame = ToolFrame()
     limits: JointLimits = JointLimits()

@@ -1,4 +1,4 @@
-"""Forward kinematics and Jacobians with pinocchio, from the same URDF the simulator loads.
+"""Forward kinematics and Jacobians with pinocchio, from the robot's kinematic URDF.
 
 Frames: everything is expressed in the robot's base frame (``panda_link0``). Jacobians are
 ``LOCAL_WORLD_ALIGNED``: linear rows give the velocity (m/s) of the frame's origin (or of the given
@@ -17,12 +17,20 @@ import numpy as np
 import pinocchio as pin
 
 from hal.types import FloatArray
+from skind.model.robots import urdf_path
 
 _WORLD_ALIGNED = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 def resolve_urdf(urdf: str) -> str:
-    """Turn ``pybullet_data:REL`` into an absolute path; other paths are returned as they are."""
+    """Turn a URDF reference into an absolute path.
+
+    ``skind:NAME`` is robot NAME's kinematic model shipped with skind (no meshes; see
+    :mod:`skind.model.robots`), ``pybullet_data:REL`` is REL inside the pybullet_data package
+    (needs pybullet, the ``sim`` extra); other paths are returned as they are, made absolute.
+    """
+    if urdf.startswith("skind:"):
+        return str(urdf_path(urdf.split(":", 1)[1]))
     if urdf.startswith("pybullet_data:"):
         import pybullet_data
 
@@ -39,7 +47,7 @@ class Kinematics:
     """Pinocchio model of the arm reduced to its controlled joints, plus a tool frame.
 
     Args:
-        urdf: URDF path (``pybullet_data:`` prefix allowed).
+        urdf: URDF path (``skind:`` and ``pybullet_data:`` prefixes allowed).
         joints: controlled joint names, in command order; every other joint is locked at 0.
         tool_link: link the tool frame hangs from.
         tool_xyz: tool origin in ``tool_link`` (m).

@@ -33,12 +33,16 @@ if TYPE_CHECKING:
 
 
 def robot_spec(cfg: SkindConfig) -> RobotSpec:
-    """The HAL's plain description of the configured arm."""
+    """The HAL's plain description of the configured arm.
+
+    Its URDF is ``robot.sim_urdf``, the one the simulators load (with meshes); the controller's
+    kinematics use ``robot.urdf``.
+    """
     r = cfg.robot
     lim = r.limits
     return RobotSpec(
         name=r.name,
-        urdf=resolve_urdf(r.urdf),
+        urdf=resolve_urdf(r.sim_urdf),
         joints=r.joints,
         q_min=lim.q_min,
         q_max=lim.q_max,

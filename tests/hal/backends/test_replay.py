@@ -32,11 +32,11 @@ from skind.perception.layout import SkinConfig, emulated_units, resolve_layout, 
 from skind.perception.localizer import SkinPerception
 from skind.tools.recording import Recorder
 from skind.types import ObstacleCloud
-from tests.support import DATA, JOINTS, ROOT, URDF, unique_channels
+from tests.support import DATA, JOINTS, ROOT, SIM_URDF, unique_channels
 
 SPEC = RobotSpec(
     name="panda",
-    urdf=resolve_urdf(URDF),
+    urdf=resolve_urdf(SIM_URDF),
     joints=JOINTS,
     q_min=PANDA_Q_MIN,
     q_max=PANDA_Q_MAX,

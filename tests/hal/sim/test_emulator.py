@@ -29,7 +29,7 @@ from skind.perception.localizer import POINT, UNKNOWN, Localizer
 from skind.perception.self_filter import layout_self_filter
 from skind.runtime.builder import sensing_proxy
 from skind.types import ObstacleCloud
-from tests.support import JOINTS, Q_HOME, URDF
+from tests.support import JOINTS, Q_HOME, SIM_URDF
 
 DT = 0.001
 SPHERE_C = np.array([0.0, 0.40, 0.60])
@@ -373,7 +373,7 @@ def test_readings_follow_the_links_of_a_dynamic_world(
     import dataclasses
 
     layout = resolve_layout(skin_cfg)
-    world = SimWorld(resolve_urdf(URDF), JOINTS, Q_HOME.tolist(), kinematic=False)
+    world = SimWorld(resolve_urdf(SIM_URDF), JOINTS, Q_HOME.tolist(), kinematic=False)
     if rays == "sensing":
         world.enable_sensing(sensing_proxy(BodyConfig(), kin, world.link_index))
     listen = [can.Bus(b.channel, interface="virtual") for b in layout.buses]
@@ -520,7 +520,7 @@ def test_a_unit_on_the_base_link_measures_from_the_base_urdf_frame(
 
 
 def test_sensing_rays_need_a_sensing_world(skin_cfg: SkinConfig) -> None:
-    bare = SimWorld(resolve_urdf(URDF), JOINTS, Q_HOME.tolist(), kinematic=True)
+    bare = SimWorld(resolve_urdf(SIM_URDF), JOINTS, Q_HOME.tolist(), kinematic=True)
     try:
         layout = resolve_layout(skin_cfg)
         with pytest.raises(ValueError, match="sensing world"):

@@ -11,8 +11,8 @@ import pytest
 from hal.types import FloatArray
 from skind.config import PANDA_CAPSULES, BodyConfig, CapsuleConfig, JointLimits
 from skind.model.body import BodyModel
-from skind.model.kinematics import Kinematics, rpy_matrix
-from tests.support import random_q, sphere_points
+from skind.model.kinematics import Kinematics, resolve_urdf, rpy_matrix
+from tests.support import SIM_URDF, random_q, sphere_points
 
 
 def segment_closest(p: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
@@ -343,7 +343,7 @@ def _collision_pieces(urdf: str) -> list[tuple[str, FloatArray]]:
 
 def test_capsules_contain_every_collision_mesh(kin: Kinematics, limits: JointLimits) -> None:
     """Every collision piece, at random configurations, lies inside one capsule of its link."""
-    pieces = _collision_pieces(kin.urdf_path)
+    pieces = _collision_pieces(resolve_urdf(SIM_URDF))
     assert len(pieces) == 9 + 4  # links 0..7 and the hand, two fingers at two openings
     body = BodyModel(kin, capacity=max(len(v) for _, v in pieces))
     rng = np.random.default_rng(5)
@@ -367,7 +367,7 @@ def test_capsule_distance_never_exceeds_pybullet_distance(
     pb = pytest.importorskip("pybullet")
     client = pb.connect(pb.DIRECT)
     try:
-        robot = pb.loadURDF(kin.urdf_path, useFixedBase=True, physicsClientId=client)
+        robot = pb.loadURDF(resolve_urdf(SIM_URDF), useFixedBase=True, physicsClientId=client)
         names = {
             pb.getJointInfo(robot, j, physicsClientId=client)[1].decode(): j
             for j in range(pb.getNumJoints(robot, physicsClientId=client))

@@ -73,7 +73,7 @@ def test_floor_monitor_counts_every_cycle_with_floor_contact() -> None:
     from skind.model.kinematics import resolve_urdf
 
     r = load_config().robot
-    world = SimWorld(resolve_urdf(r.urdf), r.joints, list(r.q_home))
+    world = SimWorld(resolve_urdf(r.sim_urdf), r.joints, list(r.q_home))
     try:
         mon = bench.FloorMonitor(world)
         every = []
