@@ -13,7 +13,10 @@ COPY pyproject.toml README.md ./
 COPY skind ./skind
 COPY hal ./hal
 COPY drivers ./drivers
-RUN pip install --no-cache-dir '.[franka]'
+# The image runs the simulation by default (sim.toml: the pybullet backend and the emulated
+# skin), which needs the `sim` extra (pybullet); `franka` lets the same image drive a real arm.
+# A robot PC without the simulation installs only '.[franka]'.
+RUN pip install --no-cache-dir '.[sim,franka]'
 
 COPY config /etc/skind
 RUN cp /etc/skind/sim.toml /etc/skind/skind.toml && useradd --system --no-create-home skind \

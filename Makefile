@@ -1,5 +1,6 @@
 # Quick start:  make demo  (install + run the daemon on the embedded default with a goal client)
-#               make test  (install + lint + type-check + unit, integration and deployment tests)
+#               make test  (install + lint and import layering + type-check + unit, integration and
+#                           deployment tests)
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
@@ -22,7 +23,8 @@ run: install
 
 lint: install
 	$(BIN)/ruff check skind hal drivers tests benchmarks
-	$(BIN)/ruff format --check skind hal drivers
+	$(BIN)/ruff format --check skind hal drivers tests benchmarks
+	$(BIN)/lint-imports
 
 typecheck: install
 	$(BIN)/mypy

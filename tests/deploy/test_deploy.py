@@ -7,6 +7,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -78,3 +79,21 @@ def test_dockerfile_installs_the_package_and_runs_skind() -> None:
     assert '"run"' in text
     for d in ("skind", "hal", "drivers", "config"):
         assert f"COPY {d}" in text
+    # the default command runs the simulation, which needs the sim extra (pybullet)
+    assert "pip install --no-cache-dir '.[sim,franka]'" in text
+    assert '"/etc/skind/skind.toml"' in text and "cp /etc/skind/sim.toml" in text
+
+
+def test_extras_keep_pybullet_matplotlib_cantools_out_of_the_base_install() -> None:
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    base = " ".join(project["dependencies"])
+    for name in ("pybullet", "matplotlib", "cantools", "pylibfranka"):
+        assert name not in base
+    extras = project["optional-dependencies"]
+    assert any(d.startswith("pybullet") for d in extras["sim"])
+    assert "skind[sim]" in extras["bench"]
+    assert any(d.startswith("matplotlib") for d in extras["bench"])
+    assert any(d.startswith("pylibfranka") for d in extras["franka"])
+    assert "skind[sim,bench,franka]" in extras["test"]
+    for name in ("franky-sim", "cantools", "import-linter", "pytest"):
+        assert any(d.startswith(name) for d in extras["test"]), name
