@@ -60,7 +60,8 @@ class RobotSpec:
 
     Attributes:
         name: robot name (e.g. ``panda``).
-        urdf: absolute path of the URDF the simulator loads and the kinematics uses.
+        urdf: the URDF the simulators load (meshes included), an absolute path (the unresolved
+            reference when the package it names is not installed).
         joints: controlled joint names in order.
         q_min, q_max, dq_max, ddq_max, dddq_max: limits per joint (rad, rad/s, rad/s^2, rad/s^3).
         q_home: start configuration (rad).

@@ -36,13 +36,19 @@ def robot_spec(cfg: SkindConfig) -> RobotSpec:
     """The HAL's plain description of the configured arm.
 
     Its URDF is ``robot.sim_urdf``, the one the simulators load (with meshes); the controller's
-    kinematics use ``robot.urdf``.
+    kinematics use ``robot.urdf``. Without the package a ``pybullet_data:`` reference names (the
+    ``sim`` extra, absent on a robot PC) the reference is passed on unresolved: only the
+    simulators load it, and they cannot run without that package either.
     """
     r = cfg.robot
     lim = r.limits
+    try:
+        sim_urdf = resolve_urdf(r.sim_urdf)
+    except ModuleNotFoundError:
+        sim_urdf = r.sim_urdf
     return RobotSpec(
         name=r.name,
-        urdf=resolve_urdf(r.sim_urdf),
+        urdf=sim_urdf,
         joints=r.joints,
         q_min=lim.q_min,
         q_max=lim.q_max,
