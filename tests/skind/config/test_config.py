@@ -116,3 +116,27 @@ def test_check_config_build_compiles_into_a_given_cache(tmp_path: Path) -> None:
 def test_sim_toml_spells_out_the_model_defaults() -> None:
     """An installed wheel (no config/ folder) falls back to SkindConfig(): the same thing."""
     assert load_config(CONFIG_DIR / "sim.toml") == SkindConfig()
+
+
+def test_public_face_keeps_every_name_and_sections_have_their_modules() -> None:
+    import skind.config as config
+
+    before_split = {
+        "CONFIG_DIR", "PANDA_DDDQ_MAX", "PANDA_DDQ_MAX", "PANDA_DQ_MAX", "PANDA_Q_MAX",
+        "PANDA_Q_MIN", "PANDA_Q_READY", "ControllerConfig", "FrankaConfig", "GoalConfig",
+        "HalConfig", "IkConfig", "JointLimits", "LoopConfig", "PybulletConfig", "RealtimeConfig",
+        "ReplayConfig", "RobotConfig", "SkindConfig", "ToolFrame", "Workspace", "ZenohConfig",
+        "load_config", "parse_config",
+        # formerly skind.config.control
+        "PANDA_CAPSULES", "BodyConfig", "CapsuleConfig", "FlaccoConfig", "JointBoxConfig",
+        "QpConfig",
+    }  # fmt: skip
+    assert before_split <= set(config.__all__)
+    assert all(hasattr(config, name) for name in config.__all__)
+    home = {
+        "RobotConfig": "robot", "BodyConfig": "robot", "LoopConfig": "loop",
+        "QpConfig": "controller", "Workspace": "workspace", "ZenohConfig": "zenoh",
+        "SkindConfig": "root", "load_config": "loading", "Model": "base",
+    }  # fmt: skip
+    for name, module in home.items():
+        assert getattr(config, name).__module__ == f"skind.config.{module}", name
