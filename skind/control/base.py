@@ -9,8 +9,7 @@ import numpy as np
 
 from hal.jit import fields
 from hal.types import FloatArray
-from skind.config import JointLimits
-from skind.config.control import JointBoxConfig
+from skind.config import JointBoxConfig, JointLimits
 from skind.control.kernels import Box, box_saturate, box_update
 from skind.control.task import TaskRef
 from skind.model.kinematics import Kinematics

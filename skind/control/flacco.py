@@ -33,8 +33,7 @@ import numpy as np
 
 from hal.jit import fields, kernel
 from hal.types import FloatArray, IntArray
-from skind.config import IkConfig, JointLimits
-from skind.config.control import BodyConfig, FlaccoConfig, JointBoxConfig
+from skind.config import BodyConfig, FlaccoConfig, IkConfig, JointBoxConfig, JointLimits
 from skind.control.base import ControlStatus
 from skind.control.ik import IkController
 from skind.control.kernels import (

@@ -30,7 +30,7 @@ import numpy as np
 
 from hal.jit import fields, kernel
 from hal.types import BoolArray, FloatArray, IntArray
-from skind.config.control import BodyConfig
+from skind.config.robot import BodyConfig
 from skind.model.geometry import (
     Capsules,
     Projection,

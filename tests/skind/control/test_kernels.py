@@ -7,8 +7,7 @@ import pytest
 
 from hal.jit import fields
 from hal.types import FloatArray
-from skind.config import IkConfig, JointLimits
-from skind.config.control import QpConfig
+from skind.config import IkConfig, JointLimits, QpConfig
 from skind.control.base import JointVelocityBox
 from skind.control.ik import LAMBDA_FLOOR, IkController
 from skind.control.qp import (
@@ -458,7 +457,7 @@ def test_sns_of_a_singular_system_raises_as_numpy() -> None:
 def test_flacco_bounds_and_repulsion_match_numpy(
     kin: Kinematics, limits: JointLimits, ik_config: IkConfig
 ) -> None:
-    from skind.config.control import FlaccoConfig
+    from skind.config import FlaccoConfig
     from skind.control.flacco import FlaccoController, flacco_magnitude
 
     cfg = FlaccoConfig()
