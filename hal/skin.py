@@ -6,14 +6,9 @@
 drains every bus without blocking. It knows nothing of geometry: turning codes into points is
 the localizer's job (skind), and it never raises into the loop.
 
-Draining costs one ``bus.recv(timeout=0)`` per frame plus, on a generic bus, one more that
-finds nothing. On a python-can ``virtual`` bus without filters (the emulated skin) the source
-first asks the bus's receive queue how many frames it holds (``queue.Queue.qsize``, public API
-of the queue the bus exposes as ``bus.queue``) and reads that many with the bus's public
-``recv``: no final, empty ``recv`` per bus and cycle (about 2-3 µs each, the bulk of an idle
-poll) and no emptiness check per frame. Frames that arrive during the drain are read by the
-next poll. Every other interface (``socketcan``, ...) is drained through
-:class:`~drivers.skin_can.reader.BusReader` as before.
+Draining reads every bus through python-can's public API only: ``bus.recv(timeout=0)`` until
+it finds nothing (:meth:`~drivers.skin_can.reader.BusReader.drain`), so one ``recv`` per frame
+plus one final, empty ``recv`` per bus and cycle, bounded by ``max_frames_per_poll``.
 
 This module also re-exports the driver types the rest of skind needs (``UnitSpec``,
 ``Counters``, ``replay_log``, ...), so that skind reaches the CAN driver only through the HAL.
@@ -23,14 +18,12 @@ from __future__ import annotations
 
 import logging
 import math
-import queue
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import cast
 
 import can
 import numpy as np
-from can.interfaces.virtual import VirtualBus
 from numpy.typing import NDArray
 
 from drivers.skin_can import (
@@ -150,12 +143,8 @@ class SkinSource:
         self._stale_mask = np.ones(self.n_sensors, dtype=bool)
         self._now = math.nan  # before the first poll: every reading is stale
         self._age = np.empty(self.n_sensors)
-        # per reader: the receive queue of a filter-less virtual bus (fast drain), else None
-        self._queues: list[queue.Queue[can.Message] | None] = []
         self.last_rx = np.full(len(self.buses), -np.inf)
         self._last_rx_mv = cast("memoryview[float]", self.last_rx.data)
-        # per bus, (index, reader, queue or None): what _drain walks
-        self._drains: list[tuple[int, BusReader, queue.Queue[can.Message] | None]] = []
         self.readers: list[BusReader] = []
         self.poll_errors = 0
         self.last_error: str | None = None
@@ -181,10 +170,7 @@ class SkinSource:
                     f"skin bus {spec.name!r} ({spec.interface} channel {spec.channel!r}) cannot "
                     f"be opened: {type(exc).__name__}: {exc}"
                 ) from exc
-            reader = BusReader(bus, dec)
-            self.readers.append(reader)
-            self._queues.append(_virtual_queue(bus))
-            self._drains.append((len(self._drains), reader, self._queues[-1]))
+            self.readers.append(BusReader(bus, dec))
         self._closed = False
 
     def close(self) -> None:
@@ -192,8 +178,6 @@ class SkinSource:
         for r in self.readers:
             r.close()
         self.readers = []
-        self._queues = []
-        self._drains = []
         self._closed = True
 
     def __enter__(self) -> SkinSource:
@@ -227,16 +211,8 @@ class SkinSource:
         total = 0
         limit = self.max_frames_per_poll
         last_rx = self._last_rx_mv
-        for i, r, q in self._drains:
-            if q is None:
-                k = r.drain(now, limit)
-            elif r.closed:
-                continue
-            else:
-                k = q.qsize()
-                if not k:
-                    continue
-                k = _drain_virtual(r, min(k, limit), now)
+        for i, r in enumerate(self.readers):
+            k = r.drain(now, limit)
             if k:
                 last_rx[i] = now
                 total += k
@@ -303,37 +279,3 @@ class SkinSource:
         """Latest STATUS of a unit: ``(state, fault_flags, t)`` (state -1 before any)."""
         dec, row = self._unit_row[(bus, unit_id)]
         return int(dec.status_state[row]), int(dec.status_faults[row]), float(dec.status_t[row])
-
-
-def _virtual_queue(bus: can.BusABC) -> queue.Queue[can.Message] | None:
-    """The receive queue of a python-can virtual bus without filters, else None."""
-    if not isinstance(bus, VirtualBus) or bus.filters:
-        return None
-    q = getattr(bus, "queue", None)
-    return q if isinstance(q, queue.Queue) else None
-
-
-def _drain_virtual(r: BusReader, count: int, now: float) -> int:
-    """Read ``count`` frames (the queue's size) of a virtual bus like ``BusReader.drain``.
-
-    Same contract: each frame is fed with ``now`` (or its own timestamp when the reader says
-    so); an exception from ``recv`` is counted in the reader's ``bus_errors`` and ends the
-    drain; a ``recv`` that finds nothing (a frame refused by filters set after open) counts
-    as a read. Returns the frames fed.
-    """
-    recv = r.bus.recv
-    feed = r.decoder.feed
-    use_ts = r.use_msg_timestamp
-    n = 0
-    for _ in range(count):
-        try:
-            msg = recv(0.0)
-        except Exception as exc:  # can.CanError (a closed bus), like BusReader.drain
-            r.bus_errors += 1
-            r.last_bus_error = f"{type(exc).__name__}: {exc}"
-            return n
-        if msg is None:
-            continue  # taken off the queue but refused by filters set after open()
-        feed(msg, msg.timestamp if use_ts else now)
-        n += 1
-    return n

@@ -1,4 +1,4 @@
-"""SkinSource's drain: the virtual-bus fast path and the generic path give the same result."""
+"""SkinSource's drain: python-can's public ``recv(timeout=0)`` on every interface."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ from collections.abc import Iterator
 import can
 import numpy as np
 import pytest
+from can.interfaces.virtual import VirtualBus
 
 from drivers.skin_can import prox_message
 from hal.skin import SkinBusSpec, SkinSource, open_bus
@@ -54,14 +55,14 @@ def senders(skin_cfg: SkinConfig) -> Iterator[list[can.BusABC]]:
             b.shutdown()
 
 
-def test_virtual_fast_path_reads_what_the_generic_path_reads(
+def test_filtered_and_unfiltered_virtual_buses_read_the_same(
     skin_cfg: SkinConfig, senders: list[can.BusABC]
 ) -> None:
     layout = resolve_layout(skin_cfg)
     unit = next(u for u in layout.units if u.n_sensors == 6)
     f = unit.first_index
     fast = make_skin_source(layout)
-    # the same channels through filters that accept everything: the generic BusReader path
+    # the same channels through filters that accept everything
     everything = [{"can_id": 0, "can_mask": 0}]
 
     def filtered(spec: SkinBusSpec) -> can.BusABC:
@@ -71,8 +72,6 @@ def test_virtual_fast_path_reads_what_the_generic_path_reads(
     fast.open()
     slow.open()
     try:
-        assert [q is not None for q in fast._queues] == [True, True]
-        assert [q is None for q in slow._queues] == [True, True]
         assert fast.poll(0.5) == 0 and slow.poll(0.5) == 0
         for k in range(3):
             for m in _frames(unit.unit_id, k, 100 * (k + 1)):
@@ -92,7 +91,7 @@ def test_virtual_fast_path_reads_what_the_generic_path_reads(
         slow.close()
 
 
-def test_fast_path_bounds_each_poll_and_counts_a_closed_bus(
+def test_drain_bounds_each_poll_and_counts_a_closed_bus(
     skin_cfg: SkinConfig, senders: list[can.BusABC]
 ) -> None:
     layout = resolve_layout(skin_cfg)
@@ -119,7 +118,7 @@ def test_fast_path_bounds_each_poll_and_counts_a_closed_bus(
         src.close()
 
 
-def test_filters_set_after_open_are_honoured_without_stalling(
+def test_filters_set_after_open_are_honoured(
     skin_cfg: SkinConfig, senders: list[can.BusABC]
 ) -> None:
     layout = resolve_layout(skin_cfg)
@@ -131,10 +130,49 @@ def test_filters_set_after_open_are_honoured_without_stalling(
         src.readers[unit.bus].bus.set_filters([{"can_id": bank0 + 1, "can_mask": 0x7FF}])
         for m in _frames(unit.unit_id, 0, 500) + _frames(unit.unit_id + 1, 0, 600):
             senders[unit.bus].send(m)
-        # the first two are refused (and taken off the queue), the next two still read
-        assert src.poll(1.0) == 2
+        # python-can's recv(timeout=0) returns None for a refused frame (it takes it off the
+        # queue), which ends that bus's drain: each poll gets past one refused frame
+        assert [src.poll(1.0 + 0.001 * k) for k in range(4)] == [0, 0, 2, 0]
         assert src.readers[unit.bus].bus.queue.empty()  # type: ignore[attr-defined]
         assert src.counters().frames == 2
+    finally:
+        src.close()
+
+
+class CountingVirtualBus(VirtualBus):
+    """A virtual bus that counts the public ``recv`` calls and their timeouts."""
+
+    def __init__(self, channel: str) -> None:
+        super().__init__(channel=channel)
+        self.timeouts: list[float | None] = []
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        self.timeouts.append(timeout)
+        msg: can.Message | None = super().recv(timeout)
+        return msg
+
+
+def test_virtual_buses_are_drained_through_the_public_recv(
+    skin_cfg: SkinConfig, senders: list[can.BusABC]
+) -> None:
+    layout = resolve_layout(skin_cfg)
+    unit = layout.units[0]
+    buses: list[CountingVirtualBus] = []
+
+    def factory(spec: SkinBusSpec) -> can.BusABC:
+        buses.append(CountingVirtualBus(spec.channel))
+        return buses[-1]
+
+    src = make_skin_source(layout, bus_factory=factory)
+    src.open()
+    try:
+        for m in _frames(unit.unit_id, 0, 700):
+            senders[unit.bus].send(m)
+        assert src.poll(1.0) == 2
+        # one recv per frame and one that finds nothing, never waiting
+        assert buses[unit.bus].timeouts == [0.0, 0.0, 0.0]
+        assert buses[1 - unit.bus].timeouts == [0.0]
+        assert list(src.raw_mm[unit.first_index : unit.first_index + 3]) == [700, 701, 702]
     finally:
         src.close()
 
@@ -151,7 +189,6 @@ def test_other_interfaces_use_the_generic_reader(skin_cfg: SkinConfig) -> None:
     src = make_skin_source(layout, bus_factory=factory)
     src.open()
     try:
-        assert src._queues == [None, None]
         assert src.poll(2.0) == 2
         assert list(src.raw_mm[:6]) == [400, 401, 402, 400, 401, 402]
         assert src.bus_errors() == 1  # the third recv raised and ended that bus's drain
