@@ -43,10 +43,14 @@ import numpy as np
 from hal.sim.emulator import SkinEmulator, open_emulator_buses
 from hal.sim.world import SimWorld
 from skind.config import PANDA_Q_READY, load_config
+from skind.config.skin import SkinConfig
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics, resolve_urdf
-from skind.perception.layout import SkinConfig, emulated_units, resolve_layout, source_buses
-from skind.perception.localizer import CapsuleSelfFilter, SelfFilter, SkinPerception
+from skind.perception.layout import resolve_layout
+from skind.perception.self_filter import CapsuleSelfFilter, SelfFilter
+from skind.perception.source import source_buses
+from skind.perception.stage import SkinPerception
+from skind.runtime.simulation import emulated_units
 from skind.tools.recording import Recorder
 from skind.types import ObstacleCloud
 

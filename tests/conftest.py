@@ -12,9 +12,9 @@ from can.interfaces import virtual
 from hal.sim.world import SimWorld
 from skind.config import IkConfig, JointLimits, RobotConfig
 from skind.config.control import BodyConfig
+from skind.config.skin import SkinConfig
 from skind.model.kinematics import Kinematics, resolve_urdf
-from skind.perception.layout import SkinConfig
-from skind.runtime.builder import sensing_proxy
+from skind.runtime.simulation import sensing_proxy
 from tests.support import JOINTS, Q_HOME, URDF, unique_channels
 
 

@@ -8,7 +8,7 @@ import numpy as np
 
 from hal.types import FloatArray
 from skind.config import PANDA_Q_READY, JointLimits
-from skind.perception.layout import SkinConfig
+from skind.config.skin import SkinConfig
 
 #: the repository's root and the recorded test data
 ROOT = Path(__file__).resolve().parents[1]

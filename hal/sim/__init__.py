@@ -1,1 +1,1 @@
-"""Simulation: the pybullet world, its sensing world and the emulated skin."""
+"""Simulation: the pybullet world, its sensing world, the emulated skin, the arm that steps them."""

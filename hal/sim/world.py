@@ -486,7 +486,9 @@ class SimWorld:
             self.enable_sensing(proxy)
 
     # -- robot -----------------------------------------------------------------------------
-    def set_joints(self, q: Sequence[float], dq: Sequence[float] | None = None) -> None:
+    def set_joints(
+        self, q: Sequence[float] | FloatArray, dq: Sequence[float] | FloatArray | None = None
+    ) -> None:
         """Teleport the joints to ``q`` (rad) with velocities ``dq`` (rad/s, default 0)."""
         for i, jid in enumerate(self.joint_ids):
             v = 0.0 if dq is None else float(dq[i])

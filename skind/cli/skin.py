@@ -9,16 +9,11 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from skind.config.skin import BITS_PER_FRAME, SkinConfig
 from skind.errors import ConfigError, SkindError
-from skind.perception.layout import (
-    BITS_PER_FRAME,
-    ResolvedLayout,
-    SkinConfig,
-    layout_json,
-    load_skin_config,
-    resolve_layout,
-    unit_specs,
-)
+from skind.perception.layout import ResolvedLayout, resolve_layout
+from skind.perception.layout_io import layout_json, load_skin_config
+from skind.perception.source import unit_specs
 
 
 def register(sub: Any) -> None:
@@ -162,7 +157,7 @@ def _daemon_config(path: str | None) -> Any:
 
 def cmd_record(args: argparse.Namespace) -> int:
     """Run the daemon with a :class:`~skind.tools.recording.Recorder` on every skin bus."""
-    from skind.perception.layout import source_buses
+    from skind.perception.source import source_buses
     from skind.tools.recording import Recorder
 
     try:

@@ -16,8 +16,8 @@ from pydantic import Field, ValidationError, model_validator
 
 from skind.config.base import Model, PositiveFloat, Vec3, Vec7, format_loc
 from skind.config.control import BodyConfig, FlaccoConfig, JointBoxConfig, QpConfig
+from skind.config.skin import SkinConfig
 from skind.errors import ConfigError
-from skind.perception.layout import SkinConfig
 
 #: Panda joint limits, seed tables 3.2 (position, velocity, acceleration) plus Franka's jerk limits.
 PANDA_Q_MIN: Vec7 = (-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973)

@@ -1,1 +1,1 @@
-"""Skin perception: the layout, the localizer (readings to base-frame points), the self filter."""
+"""Skin perception: layout resolution, the localizer, the self filter and the perception stage."""

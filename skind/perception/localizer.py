@@ -50,33 +50,22 @@ is valid) and publishes again with its next reading.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any, Final
+from collections.abc import Sequence
+from typing import Any, Final
 
 import numpy as np
 from numpy.lib.stride_tricks import as_strided
 from numpy.typing import NDArray
 
 from hal.jit import kernel
-from hal.skin import DIST_FAULT, SkinSource
+from hal.skin import DIST_FAULT
 from hal.types import BoolArray, FloatArray, Int8Array, IntArray
 from skind.model.kinematics import Kinematics
-from skind.perception.layout import ResolvedLayout, make_skin_source
+from skind.perception.layout import ResolvedLayout
+from skind.perception.self_filter import CapsuleSelfFilter, SelfFilter
 from skind.types import ObstacleCloud
 
-if TYPE_CHECKING:
-    from skind.model.body import BodyModel
-
-__all__ = [
-    "FREE",
-    "POINT",
-    "UNKNOWN",
-    "CapsuleSelfFilter",
-    "Localizer",
-    "SelfFilter",
-    "SkinPerception",
-    "SphereSelfFilter",
-]
+__all__ = ["FREE", "POINT", "UNKNOWN", "Localizer"]
 
 
 POINT: Final = 1
@@ -87,12 +76,6 @@ UNKNOWN: Final = -1
 #: sensor's previous reading for the approach velocity); more (the first update, the end of a
 #: gap) are a batch, placed with zero velocity
 _SCALAR_MAX: Final = 24
-
-SelfFilter = Callable[[FloatArray], BoolArray]
-"""``f(points (m, 3) base frame) -> (m,) bool``: True for the points to drop (on the robot).
-
-``points`` is a view of a scratch buffer, valid during the call only."""
-
 
 #: approach speeds (m/s) outside (-VELOCITY_MAX, -VELOCITY_DEADBAND) are taken as 0: above the
 #: maximum the beam jumped to another object, under the deadband it is range noise
@@ -828,164 +811,3 @@ class Localizer:
         """How many of the given global sensor indices are unknown."""
         sel = np.asarray(list(sensors) if isinstance(sensors, range) else sensors, dtype=np.intp)
         return int(np.count_nonzero(self.unknown_mask[sel]))
-
-
-class CapsuleSelfFilter:
-    """Self filter of a :class:`~skind.model.body.BodyModel`'s capsules grown by ``margin``.
-
-    Calling it is ``body.points_inside(points, margin)``. A :class:`Localizer` given one
-    evaluates the same test inside its compiled cycle, on the capsules' current ``center``,
-    ``axis``, ``half_length`` and ``radius`` (so ``body.update`` must have run for the cycle,
-    as for the call), without a Python call per cycle; the result is the same up to rounding
-    for points on a capsule's surface (within about 1e-15 m).
-
-    With ``own`` (:func:`skind.perception.self_filter.own_capsules`), a reading of sensor i is not
-    tested
-    against the capsules k with ``own[i, k]``: the capsules of its own link that contain it.
-    A beam leaves its own link's convex hull and never meets that link again, so a point
-    inside such a capsule is an obstacle closer than the control geometry, not the robot.
-    Only the localizer's compiled cycle knows each point's sensor; a plain call tests every
-    capsule (use :meth:`drops` for the per-sensor test).
-
-    Args:
-        body: the body model (updated every cycle before the localizer).
-        margin: added to every capsule radius (m).
-        own: ``(n_sensors, n_capsules)`` capsules each sensor ignores; None: none.
-
-    """
-
-    def __init__(self, body: BodyModel, margin: float = 0.0, own: BoolArray | None = None) -> None:
-        self.body = body
-        self.margin = float(margin)
-        if own is not None and (own.ndim != 2 or own.shape[1] != body.n):
-            raise ValueError(f"own must be (n_sensors, {body.n}), got {own.shape}")
-        self.own: BoolArray | None = (
-            None if own is None else np.ascontiguousarray(own, dtype=np.bool_)
-        )
-
-    def __call__(self, points: FloatArray) -> BoolArray:
-        """Return True for the points within ``margin`` of some capsule."""
-        return self.body.points_inside(points, self.margin)
-
-    def drops(self, points: FloatArray, sensors: NDArray[np.intp]) -> BoolArray:
-        """The localizer's test: True for points within ``margin`` of a non-own capsule.
-
-        ``sensors`` are the global indices of the sensors that measured ``points``.
-        """
-        if len(points) == 0:
-            return np.zeros(0, dtype=bool)
-        d = self.body.distances(points)  # (n_capsules, N), to the surfaces
-        inside = d <= self.margin
-        if self.own is not None:
-            inside &= ~self.own[np.asarray(sensors, dtype=np.intp)].T
-        out: BoolArray = np.asarray(inside.any(axis=0), dtype=bool)
-        return out
-
-
-class SphereSelfFilter:
-    """Self filter of link-attached spheres (the seed's self-spheres, §3.2.3).
-
-    Args:
-        kin: the kinematics, updated every cycle before the filter is called.
-        spheres: ``(link, centre (3,) m in the link frame, radius m)`` per sphere.
-        margin: added to every radius (m).
-
-    """
-
-    def __init__(
-        self,
-        kin: Kinematics,
-        spheres: Sequence[tuple[str, Sequence[float], float]],
-        margin: float = 0.0,
-    ) -> None:
-        self.kin = kin
-        self._fids = [kin.frame_id(s[0]) for s in spheres]
-        self._c_local = np.array([s[1] for s in spheres], dtype=float).reshape(-1, 3)
-        self._r2 = (np.array([s[2] for s in spheres], dtype=float) + margin) ** 2
-        self._c = np.zeros_like(self._c_local)
-
-    def centres(self) -> FloatArray:
-        """Sphere centres (k, 3) in the base frame at the kinematics' current joints."""
-        for k, fid in enumerate(self._fids):
-            oMf = self.kin.data.oMf[fid]
-            self._c[k] = oMf.rotation @ self._c_local[k] + oMf.translation
-        return self._c
-
-    def __call__(self, points: FloatArray) -> BoolArray:
-        """Return True for the points inside any sphere."""
-        c = self.centres()
-        d2 = ((points[:, None, :] - c[None, :, :]) ** 2).sum(axis=2)
-        out: BoolArray = (d2 <= self._r2[None, :]).any(axis=1)
-        return out
-
-
-class SkinPerception:
-    """The daemon's perception stage: skin source -> localizer -> obstacle cloud.
-
-    Matches the daemon's seam ``perception.update(t, kin)``, ``perception.n_unknown``,
-    ``perception.diagnostics()`` and ``perception.close()``.
-
-    Args:
-        source: the skin source (opened by :meth:`open`).
-        localizer: the localizer for the same layout.
-        cloud: the cloud filled every cycle.
-
-    """
-
-    def __init__(self, source: SkinSource, localizer: Localizer, cloud: ObstacleCloud) -> None:
-        self.source = source
-        self.localizer = localizer
-        self.cloud = cloud
-        self.t = float("-inf")
-
-    @classmethod
-    def from_layout(
-        cls,
-        layout: ResolvedLayout,
-        kin: Kinematics,
-        cloud: ObstacleCloud,
-        self_filter: SelfFilter | None = None,
-        **source_kwargs: Any,
-    ) -> SkinPerception:
-        """Build the source (not opened) and the localizer of ``layout``."""
-        source = make_skin_source(layout, **source_kwargs)
-        return cls(source, Localizer(layout, kin, self_filter), cloud)
-
-    def open(self) -> None:
-        """Open the skin buses (HardwareInitError naming the bus if one cannot be opened)."""
-        self.source.open()
-
-    def update(self, t: float, kin: Kinematics) -> None:
-        """Receive what arrived (stamped ``t``, s, loop clock), then localize into the cloud."""
-        self.t = t
-        src = self.source
-        src.poll(t)
-        self.localizer.update(kin, src.raw_mm, src.t_rx, t, self.cloud)
-
-    @property
-    def n_unknown(self) -> int:
-        """Sensors whose reading is unknown (stale, faulted, never received, too close)."""
-        return self.localizer.n_unknown
-
-    @property
-    def stale_sensors(self) -> int:
-        """Sensors whose reading is older than ``stale_after`` or was never received."""
-        return self.source.n_stale
-
-    def diagnostics(self) -> dict[str, Any]:
-        """Driver counters (summed and per bus), unknown/stale counts, points, bus health."""
-        src = self.source
-        return {
-            "counters": src.counters().as_dict(),
-            "buses": src.bus_counters(),
-            "unknown_sensors": self.localizer.n_unknown,
-            "stale_sensors": src.n_stale,
-            "points": self.cloud.n,
-            "quiet_buses": src.quiet_buses(self.t),
-            "bus_errors": src.bus_errors(),
-            "poll_errors": src.poll_errors,
-        }
-
-    def close(self) -> None:
-        """Close the skin buses; safe to call twice."""
-        self.source.close()

@@ -6,31 +6,24 @@ point cloud, the sensor arrays), so the cycle itself only fills arrays in place.
 
 from __future__ import annotations
 
-from collections.abc import Collection
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
-
-import numpy as np
+from typing import Any
 
 from hal.interface import ArmBackend, RobotSpec
 from hal.registry import backend_class
 from skind.config import SkindConfig
-from skind.config.control import BodyConfig
 from skind.control.base import Controller, ControlStatus
 from skind.control.factory import make_controller
 from skind.control.limiter import Limiter
 from skind.control.task import TaskRef
 from skind.control.tracking import GoalTracker
-from skind.errors import ConfigError
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics, resolve_urdf
-from skind.perception.layout import ResolvedLayout, make_emulator, resolve_layout
-from skind.perception.localizer import SkinPerception
+from skind.perception.layout import ResolvedLayout, resolve_layout
 from skind.perception.self_filter import layout_self_filter
+from skind.perception.stage import SkinPerception
+from skind.runtime.simulation import simulate_skin
 from skind.types import ObstacleCloud
-
-if TYPE_CHECKING:
-    from hal.sim.world import ProxyCapsule
 
 
 def robot_spec(cfg: SkindConfig) -> RobotSpec:
@@ -91,12 +84,9 @@ class Components:
     body: BodyModel
     layout: ResolvedLayout | None = None
     perception: Any = None
-    emulator: Any = None
     telemetry: Any = None
     recorder: Any = None
     extras: list[Any] = field(default_factory=list)
-    #: the kinematic-only world of a ``kinematic`` skin emulator (joints set each cycle)
-    kinematic_world: Any = None
     _closed: bool = False
 
     def close(self) -> None:
@@ -105,7 +95,7 @@ class Components:
             return
         self._closed = True
         self.arm.shutdown()
-        for part in (self.recorder, self.emulator, self.perception, *self.extras):
+        for part in (self.recorder, self.perception, *self.extras):
             close = getattr(part, "close", None)
             if close is not None:
                 close()
@@ -139,7 +129,7 @@ def build_components(cfg: SkindConfig, recorder: Any = None) -> Components:
         body=body,
         box=cc.box,
     )
-    arm = make_arm(cfg)
+    arm = simulate_skin(make_arm(cfg), cfg, kin, layout)  # the emulated skin, if configured
     comps = Components(
         arm=arm,
         kin=kin,
@@ -155,82 +145,3 @@ def build_components(cfg: SkindConfig, recorder: Any = None) -> Components:
         recorder=recorder,
     )
     return comps
-
-
-def sensing_proxy(body: BodyConfig, kin: Kinematics, links: Collection[str]) -> list[ProxyCapsule]:
-    """The body capsules as the sensing world's robot proxy, in plain types for hal.
-
-    Each capsule is expressed in the frame of a link the simulated robot has (``links``): its
-    own, or else a URDF link frame moved by the same joint. The capsules contain the links'
-    collision meshes (``CapsuleConfig.radius``), which the skin emulator relies on to know
-    which rays may meet the robot.
-
-    Raises:
-        ConfigError: a capsule's frame is not in the model or no simulated link carries it.
-
-    """
-    model = kin.model
-    out: list[ProxyCapsule] = []
-    for i, cap in enumerate(body.capsules):
-        a, b = np.asarray(cap.a, dtype=float), np.asarray(cap.b, dtype=float)
-        name = cap.link
-        if name not in links:
-            if not model.existFrame(name):
-                raise ConfigError(None, f"robot.body.capsules[{i}].link", f"{name!r} not found")
-            frame = model.frames[model.getFrameId(name)]
-            hosts = [
-                f for f in model.frames if f.name in links and f.parentJoint == frame.parentJoint
-            ]
-            if not hosts:
-                raise ConfigError(
-                    None,
-                    f"robot.body.capsules[{i}].link",
-                    f"{name!r}: no link of the simulated robot moves with it",
-                )
-            to_host = hosts[0].placement.inverse() * frame.placement
-            R, p = np.asarray(to_host.rotation), np.asarray(to_host.translation)
-            a, b, name = R @ a + p, R @ b + p, hosts[0].name
-        out.append((name, tuple(a.tolist()), tuple(b.tolist()), float(cap.radius)))
-    return out
-
-
-def emulator_mode(cfg: SkindConfig) -> str:
-    """``world``, ``kinematic`` or ``off``: who produces skin frames (see HalConfig)."""
-    mode = cfg.hal.skin_emulator
-    if mode == "auto":
-        return "world" if cfg.hal.backend == "pybullet" else "off"
-    return mode
-
-
-def attach_emulator(comps: Components, cfg: SkindConfig) -> None:
-    """Create the emulated skin once the arm is configured (the pybullet world exists then).
-
-    ``world`` ray-casts in the arm backend's own world; ``kinematic`` builds a kinematic-only
-    world whose joints follow the measured state every cycle. Either world gets a sensing world
-    (:meth:`hal.sim.world.SimWorld.enable_sensing`) whose robot is :func:`sensing_proxy`: the
-    emulator's rays hit primitive shapes only.
-    """
-    mode = emulator_mode(cfg)
-    if mode == "off" or comps.layout is None:
-        return
-    if mode == "world":
-        world = getattr(comps.arm, "world", None)
-        if world is None:
-            raise ConfigError(
-                None,
-                "hal.skin_emulator",
-                f"'world' needs a backend with a simulated world; {comps.arm.name!r} has none "
-                "(use 'kinematic')",
-            )
-        if hasattr(world, "enable_sensing") and world.sensing is None:
-            world.enable_sensing(sensing_proxy(cfg.robot.body, comps.kin, world.link_index))
-        comps.emulator = make_emulator(comps.layout, world, cfg.skin)
-        return
-    from hal.sim.world import SimWorld
-
-    spec = comps.arm.robot
-    kworld = SimWorld(spec.urdf, spec.joints, spec.q_home, time_step=spec.period, kinematic=True)
-    comps.extras.append(kworld)
-    kworld.enable_sensing(sensing_proxy(cfg.robot.body, comps.kin, kworld.link_index))
-    comps.kinematic_world = kworld
-    comps.emulator = make_emulator(comps.layout, kworld, cfg.skin)

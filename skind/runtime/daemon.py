@@ -10,7 +10,7 @@ One cycle, in order (each step owned by one module)::
     controller.compute(...)         skind.control        joint-velocity command
     limiter.step(target)            skind.control.limiter        ruckig: velocity/acceleration/jerk
     arm.write(cmd)                  hal backend
-    arm.advance(); skin emulator    hal (simulation only: the world moves one period)
+    arm.advance()                   hal (simulation only: the world and its skin move one period)
     telemetry.offer_*(...)          skind.api.server      copied out; sent by its own thread
 
 The loop thread owns the mode; Zenoh threads only queue commands (a ``deque``) and read the mode.
@@ -40,7 +40,7 @@ from skind.config import SkindConfig
 from skind.control.limiter import CommandMonitor, LimiterOutcome
 from skind.control.tracking import matrix_to_quat
 from skind.errors import GoalError, SkindError
-from skind.runtime.builder import Components, attach_emulator, build_components
+from skind.runtime.builder import Components, build_components
 from skind.runtime.sdnotify import Notifier
 from skind.runtime.timing import CycleStats, HybridTimer
 
@@ -204,8 +204,6 @@ class Daemon:
             self.c.perception.open()  # a virtual bus delivers only to buses open when sent
         if arm.lifecycle is Lifecycle.UNCONFIGURED:
             arm.configure()
-        if self.c.emulator is None:
-            attach_emulator(self.c, self.cfg)
         if arm.read(self.state) is not HalStatus.OK:
             raise SkindError(f"{arm.name}: first read failed: {arm.last_error}")
         arm.activate()
@@ -315,10 +313,6 @@ class Daemon:
             return
         self.stats.record(time.perf_counter() - t0, late)
         arm.advance()
-        if c.emulator is not None:
-            if c.kinematic_world is not None:
-                c.kinematic_world.set_joints(st.q, st.dq)
-            c.emulator.tick(arm_time(arm, st))
         if c.recorder is not None:
             c.recorder.record_joints(st.t, st.q, st.dq)
         self.cycles += 1
@@ -489,11 +483,6 @@ def max_abs(x: FloatArray) -> float:
         if a > peak or a != a:
             peak = a
     return float(peak)
-
-
-def arm_time(arm: ArmBackend, st: JointState) -> float:
-    """The world's time after ``advance`` (s): one period after the state that was read."""
-    return st.t + arm.robot.period
 
 
 class StatusPrinter:

@@ -28,6 +28,7 @@ import numpy as np
 from skind.api.goals import Goal
 from skind.config import SkindConfig
 from skind.runtime.daemon import Daemon
+from skind.runtime.simulation import skin_emulator
 from skind.tools.scenario import Scenario
 
 #: hold time (s) within tolerance that counts as reached (spec: at least 0.5 s)
@@ -249,7 +250,7 @@ def _run(
             assert ob.half_extents is not None
             bodies.append(world.add_box(ob.half_extents, p0))
     period = cfg.loop.period
-    emulator = daemon.c.emulator
+    emulator = skin_emulator(daemon.arm)
     if emulator is not None and hasattr(emulator, "power_on"):
         emulator.power_on(world.t)
     for _ in range(round(WARMUP_S / period)):

@@ -11,7 +11,9 @@ from can.interfaces.virtual import VirtualBus
 
 from drivers.skin_can import prox_message
 from hal.skin import SkinBusSpec, SkinSource, open_bus
-from skind.perception.layout import SkinConfig, make_skin_source, resolve_layout
+from skind.config.skin import SkinConfig
+from skind.perception.layout import resolve_layout
+from skind.perception.source import make_skin_source
 
 
 class ListBus(can.BusABC):

@@ -7,9 +7,11 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
+from hal.sim.emulator import SkinEmulator
 from skind.api.goals import Goal
 from skind.errors import GoalError
 from skind.runtime.daemon import Daemon, Mode
+from skind.runtime.simulation import skin_emulator
 from tests.integration.conftest import config_with
 
 
@@ -27,6 +29,13 @@ def daemon() -> Iterator[Daemon]:
         d.close()
 
 
+def emulator(d: Daemon) -> SkinEmulator:
+    """The daemon's emulated skin (stepped in the arm's ``advance``)."""
+    emu = skin_emulator(d.arm)
+    assert emu is not None
+    return emu
+
+
 def goal(gid: str, p: tuple[float, float, float]) -> Goal:
     return Goal(id=gid, position=p, orientation=None, max_speed=0.25)
 
@@ -42,7 +51,7 @@ def test_silent_unit_stops_the_arm_within_limits_and_a_new_goal_resumes(daemon: 
     run(d, 0.6)
     assert d.mode == Mode.MOVING
     assert np.max(np.abs(d.c.limiter.velocity)) > 0.1
-    emu = d.c.emulator
+    emu = emulator(d)
     unit = emu.units[3]
     emu.silent_units.add(emu.unit_index(unit.bus, unit.unit_id))
     # within stale_after (+ one PROX period) the unit's sensors go unknown and the arm brakes
@@ -73,10 +82,10 @@ def test_quiet_bus_stops_the_arm(daemon: Daemon) -> None:
     d = daemon
     d.submit_goal(goal("g", (0.45, 0.25, 0.40)))
     run(d, 0.5)
-    d.c.emulator.quiet_buses.add(1)
+    emulator(d).quiet_buses.add(1)
     run(d, 1.5)
     assert d.mode == Mode.STOPPED
-    bus1 = [u for u in d.c.emulator.units if u.bus == 1]
+    bus1 = [u for u in emulator(d).units if u.bus == 1]
     assert d.c.perception.n_unknown == sum(u.n_sensors for u in bus1)
 
 
@@ -84,7 +93,7 @@ def test_faulted_sensor_counts_as_unknown(daemon: Daemon) -> None:
     d = daemon
     d.submit_goal(goal("g", (0.45, 0.25, 0.40)))
     run(d, 0.3)
-    d.c.emulator.stuck_sensors.add(5)
+    emulator(d).stuck_sensors.add(5)
     run(d, 0.2)
     assert d.mode in (Mode.STOPPING, Mode.STOPPED)
     assert d.c.perception.n_unknown >= 1

@@ -27,9 +27,12 @@ from skind.config import (
     PANDA_Q_MIN,
     PANDA_Q_READY,
 )
+from skind.config.skin import SkinConfig
 from skind.model.kinematics import Kinematics, resolve_urdf
-from skind.perception.layout import SkinConfig, emulated_units, resolve_layout, source_buses
-from skind.perception.localizer import SkinPerception
+from skind.perception.layout import resolve_layout
+from skind.perception.source import source_buses
+from skind.perception.stage import SkinPerception
+from skind.runtime.simulation import emulated_units
 from skind.tools.recording import Recorder
 from skind.types import ObstacleCloud
 from tests.support import DATA, JOINTS, ROOT, URDF, unique_channels

@@ -15,19 +15,14 @@ from hal.sim.emulator import EmulatedUnit, SkinEmulator, open_emulator_buses
 from hal.sim.world import SimWorld
 from hal.skin import SkinSource
 from skind.config.control import BodyConfig
+from skind.config.skin import SkinConfig
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics, resolve_urdf
-from skind.perception.layout import (
-    ResolvedLayout,
-    SkinConfig,
-    emulated_units,
-    make_emulator,
-    make_skin_source,
-    resolve_layout,
-)
+from skind.perception.layout import ResolvedLayout, resolve_layout
 from skind.perception.localizer import POINT, UNKNOWN, Localizer
 from skind.perception.self_filter import layout_self_filter
-from skind.runtime.builder import sensing_proxy
+from skind.perception.source import make_skin_source
+from skind.runtime.simulation import emulated_units, make_emulator, sensing_proxy
 from skind.types import ObstacleCloud
 from tests.support import JOINTS, Q_HOME, URDF
 

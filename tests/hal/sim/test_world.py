@@ -13,7 +13,7 @@ from skind.config import PANDA_Q_READY
 from skind.config.control import BodyConfig
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics, resolve_urdf
-from skind.runtime.builder import sensing_proxy
+from skind.runtime.simulation import sensing_proxy
 
 URDF = "pybullet_data:franka_panda/panda.urdf"
 JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))

@@ -14,19 +14,10 @@ import pybullet as pb
 import pytest
 
 from hal.sim.world import SimWorld
+from skind.config.skin import BITS_PER_FRAME, DEFAULT_RINGS, DEFAULT_UNITS, SkinConfig, SkinRates
 from skind.errors import ConfigError
-from skind.perception.layout import (
-    BITS_PER_FRAME,
-    DEFAULT_RINGS,
-    DEFAULT_UNITS,
-    SkinConfig,
-    SkinRates,
-    cylindrical_matrix,
-    layout_json,
-    load_skin_config,
-    parse_skin_config,
-    resolve_layout,
-)
+from skind.perception.layout import cylindrical_matrix, resolve_layout
+from skind.perception.layout_io import layout_json, load_skin_config, parse_skin_config
 from tests.support import ROOT
 
 

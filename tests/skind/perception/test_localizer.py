@@ -11,15 +11,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hal.skin import DIST_FAULT, DIST_FREE
+from skind.config.skin import SensorParams, SkinConfig
 from skind.model.kinematics import Kinematics
-from skind.perception.layout import (
-    ResolvedLayout,
-    SensorParams,
-    SkinConfig,
-    parse_skin_config,
-    resolve_layout,
-)
-from skind.perception.localizer import FREE, POINT, UNKNOWN, Localizer, SphereSelfFilter
+from skind.perception.layout import ResolvedLayout, resolve_layout
+from skind.perception.layout_io import parse_skin_config
+from skind.perception.localizer import FREE, POINT, UNKNOWN, Localizer
+from skind.perception.self_filter import SphereSelfFilter
 from skind.types import ObstacleCloud
 from tests.support import JOINTS, Q_HOME, URDF
 

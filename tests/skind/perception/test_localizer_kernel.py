@@ -18,9 +18,10 @@ import pytest
 
 from hal.skin import DIST_FAULT, DIST_FREE
 from skind.config import load_config
+from skind.config.skin import SensorParams, SkinConfig
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics
-from skind.perception.layout import ResolvedLayout, SensorParams, SkinConfig, resolve_layout
+from skind.perception.layout import ResolvedLayout, resolve_layout
 from skind.perception.localizer import (
     FREE,
     POINT,
@@ -28,10 +29,9 @@ from skind.perception.localizer import (
     VELOCITY_ALPHA,
     VELOCITY_DEADBAND,
     VELOCITY_MAX,
-    CapsuleSelfFilter,
     Localizer,
-    SphereSelfFilter,
 )
+from skind.perception.self_filter import CapsuleSelfFilter, SphereSelfFilter
 from skind.types import ObstacleCloud
 from tests.support import Q_HOME
 

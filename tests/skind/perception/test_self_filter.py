@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 
 from skind.config.control import BodyConfig, CapsuleConfig
+from skind.config.skin import SkinConfig
 from skind.model.body import BodyModel
 from skind.model.kinematics import Kinematics
-from skind.perception.layout import ResolvedLayout, SkinConfig, resolve_layout
-from skind.perception.localizer import POINT, CapsuleSelfFilter, Localizer
-from skind.perception.self_filter import own_capsules
+from skind.perception.layout import ResolvedLayout, resolve_layout
+from skind.perception.localizer import POINT, Localizer
+from skind.perception.self_filter import CapsuleSelfFilter, own_capsules
 from skind.types import ObstacleCloud
 
 

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from skind.config.skin import SkinConfig
 from skind.model.kinematics import Kinematics
-from skind.perception.layout import SkinConfig, resolve_layout
+from skind.perception.layout import resolve_layout
 from skind.perception.localizer import Localizer
 from skind.types import ObstacleCloud
 from tests.support import Q_HOME
