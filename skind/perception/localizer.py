@@ -11,14 +11,14 @@ received it, ``t_rx == now``), stores that base-frame point and keeps it unchang
 sensor's next reading. It does **not** re-project stored readings through the current pose
 each cycle: that would carry every old point along with the arm (a point measured 15 ms ago
 on a moving link would move with the link although the obstacle did not). Per cycle, only the
-sensors whose reading changed since the last update (about 8 of 162 in steady state, i.e. the
-2-3 PROX frames received) are placed, row by row, through their link's transform of that
-cycle. The whole cycle (change detection, placement, approach velocities, states, obstacle
-memory and the cloud) is one compiled kernel (:mod:`hal.jit`) over preallocated per-sensor
-tables, reading the link transforms in place from pinocchio's frame placements: at 162 rows,
-numpy's per-call cost (microseconds per call once the rest of the cycle has evicted it from the
-caches), not the arithmetic, was what cost. A Python self filter is called between the
-kernel's two halves, on the newly placed candidate points only.
+sensors whose reading changed since the last update (those of the few PROX frames received)
+are placed, row by row, through their link's transform of that cycle. The whole cycle (change
+detection, placement, approach velocities, states, obstacle memory and the cloud) is one
+compiled kernel (:mod:`hal.jit`) over one preallocated record per sensor
+(:data:`SENSOR_DTYPE`), reading the link transforms in place from pinocchio's frame
+placements: at a few hundred rows numpy's per-call overhead, not the arithmetic, would be the
+cost. A Python self filter is called between the kernel's two halves, on the newly placed
+candidate points only.
 
 Each sensor is in one of three states (int8 codes):
 
@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any, Final
+from typing import Any, Final, NamedTuple
 
 import numpy as np
 from numpy.lib.stride_tricks import as_strided
@@ -87,40 +87,104 @@ VELOCITY_ALPHA: Final = 0.5
 #: doubles per pinocchio SE3 in ``data.oMf``: a column-major 3x3 rotation, then the translation
 _SE3_DOUBLES: Final = 12
 
-# Columns of the per-sensor float table (one row per sensor; the public arrays are views).
-_F_ORIGIN: Final = 0  # 3: sensor origin, base frame, at the reading's placement
-_F_BEAM: Final = 3  # 3: beam direction (unit), base frame
-_F_POINT: Final = 6  # 3: origin + distance * beam
-_F_DIST: Final = 9  # the reading (m)
-_F_T: Final = 10  # receive time of the placed reading (s)
-_F_RAW: Final = 11  # code of the placed reading
-_F_VR: Final = 12  # smoothed approach speed along the beam (m/s)
-_F_VEL: Final = 13  # 3: approach velocity (m/s), base frame
-_F_MEM: Final = 16  # 3: last published point (obstacle memory)
-_F_MEM_T: Final = 19  # its receive time (s), -inf never
-_F_P_LINK: Final = 20  # 3: sensor origin in its link frame
-_F_A_LINK: Final = 23  # 3: beam in its link frame
-_NF: Final = 26
-# Columns of the per-sensor int8 table (0/1 in the flag columns, which are viewed as bool).
-_S_STATE: Final = 0  # POINT / FREE / UNKNOWN
-_S_UNKNOWN: Final = 1
-_S_KEPT: Final = 2  # in the cloud (fresh and publishable)
-_S_CODE: Final = 3  # the state the placed reading has while fresh, by its code alone
-_S_PUB: Final = 4  # publishable while fresh: a finite point above the floor, not on the robot
-_S_NOT_SELF: Final = 5  # the self filter kept the placed point
-_NS: Final = 6
-# Columns of the per-sensor int64 table.
-_I_FRAME: Final = 0  # pinocchio frame index of the sensor's link
-_I_MIN: Final = 1  # range limits in mm codes: POINT for min <= code <= max
-_I_MAX: Final = 2
-_I_CAND: Final = 3  # scratch: rows of the candidates of the last placement, in order
-_NI: Final = 4
+#: The localizer's per-sensor state: one record per sensor in one preallocated structured
+#: array (the public arrays are views of its fields); the kernels read ``tab[i].point[2]``.
+#: Fields (m, s, base frame unless noted):
+#:
+#: * ``origin`` (3), ``beam`` (3, unit): the sensor's pose at the placed reading;
+#:   ``point`` (3) = ``origin + dist * beam``; ``dist`` the reading; ``t`` its receive time
+#:   (NaN before the first); ``raw`` its distance code;
+#: * ``vr`` the smoothed approach speed along the beam (m/s); ``vel`` (3) the approach velocity;
+#: * ``mem`` (3) the last published point (obstacle memory), ``mem_t`` its receive time (-inf
+#:   never);
+#: * ``p_link`` (3), ``a_link`` (3): the sensor's origin and beam in its link's frame;
+#: * ``frame``: pinocchio frame index of the link; ``lo``, ``hi``: range limits in mm codes
+#:   (POINT for ``lo <= code <= hi``);
+#: * int8 ``state`` (POINT / FREE / UNKNOWN) and 0/1 flags (viewed as bool): ``unknown``;
+#:   ``kept`` (in the cloud: fresh and publishable); ``code`` (the state the placed reading has
+#:   while fresh, by its code alone); ``pub`` (publishable while fresh: a finite point above the
+#:   floor, not on the robot); ``not_self`` (the self filter kept the placed point).
+SENSOR_DTYPE: Final = np.dtype(
+    [
+        ("origin", np.float64, (3,)),
+        ("beam", np.float64, (3,)),
+        ("point", np.float64, (3,)),
+        ("dist", np.float64),
+        ("t", np.float64),
+        ("raw", np.float64),
+        ("vr", np.float64),
+        ("vel", np.float64, (3,)),
+        ("mem", np.float64, (3,)),
+        ("mem_t", np.float64),
+        ("p_link", np.float64, (3,)),
+        ("a_link", np.float64, (3,)),
+        ("frame", np.int64),
+        ("lo", np.int64),
+        ("hi", np.int64),
+        ("state", np.int8),
+        ("unknown", np.int8),
+        ("kept", np.int8),
+        ("code", np.int8),
+        ("pub", np.int8),
+        ("not_self", np.int8),
+    ],
+    align=True,
+)
+
+SensorTable = NDArray[np.void]
+"""``(n,)`` records of :data:`SENSOR_DTYPE`, one per sensor."""
+
+
+class Candidates(NamedTuple):
+    """The points a placement found publishable, in order (scratch, ``n`` rows each).
+
+    Attributes:
+        sensor: ``int64 (n,)`` the sensor of candidate ``j``.
+        points: ``(n, 3)`` its point (m, base frame); rows ``:nc`` go to a Python self filter.
+
+    """
+
+    sensor: IntArray
+    points: FloatArray
+
+
+class Capsules(NamedTuple):
+    """The capsule self filter as the kernels see it (zero rows: none).
+
+    Attributes:
+        center: ``(k, 3)`` capsule centres (m, base frame).
+        axis: ``(k, 3)`` unit axes.
+        half_length: ``(k,)`` half segment lengths (m).
+        radius: ``(k,)`` radii (m).
+        margin: added to every radius (m).
+        own: ``(n_sensors, k)`` capsules each sensor ignores (zero columns: none).
+
+    """
+
+    center: FloatArray
+    axis: FloatArray
+    half_length: FloatArray
+    radius: FloatArray
+    margin: float
+    own: BoolArray
+
+
+class CloudBuffers(NamedTuple):
+    """The obstacle cloud's arrays the kernels fill, and how many rows they may use."""
+
+    points: FloatArray
+    velocities: FloatArray
+    sensor_ids: IntArray
+    capacity: int
 
 
 # -- the compiled kernels --------------------------------------------------------------------
 # Plain Python over preallocated arrays, compiled by numba (hal.jit); with NUMBA_DISABLE_JIT=1
 # they run as they are. Indices are never checked by numba: every array is sized in Localizer
-# and the inputs' lengths are checked here.
+# and the inputs' lengths are checked here. Python calls only the entry points at the end
+# (:func:`_place`, :func:`_drop`, :func:`_cycle`, :func:`_finish`), with plain arrays: numba's
+# dispatcher types a tuple argument element by element on every call, which costs microseconds;
+# they bundle their arguments into the named structures the kernels take.
 
 
 @kernel
@@ -128,31 +192,23 @@ def _place_rows(
     raw: NDArray[np.uint16],
     t_rx: FloatArray,
     frames: FloatArray,
-    f: FloatArray,
-    s: Int8Array,
-    si: IntArray,
-    cand_pts: FloatArray,
+    tab: SensorTable,
+    cand: Candidates,
+    caps: Capsules,
     force: bool,
     stream_max: int,
     floor: float,
     dt_max: float,
-    cap_c: FloatArray,
-    cap_u: FloatArray,
-    cap_h: FloatArray,
-    cap_r: FloatArray,
-    cap_margin: float,
-    cap_own: BoolArray,
 ) -> tuple[int, int]:
     """Place every new reading (every reading with ``force``) at the current link poses.
 
     A row is new when its receive time or code differs from the placed one (a NaN time is
     always new). Writes the row's pose, point, distance, code, publishable flag (before the
-    self filter) and approach velocity; the capsules ``cap_*`` (none: zero rows) are a self
+    self filter) and approach velocity; the capsules ``caps`` (none: zero rows) are a self
     filter evaluated here. Returns ``(rows placed, candidates)``: the candidates (placed,
-    publishable before a Python self filter) are listed in ``si[:, _I_CAND]`` with their
-    points in ``cand_pts``.
+    publishable before a Python self filter) are listed in ``cand``.
     """
-    n = f.shape[0]
+    n = tab.shape[0]
     if raw.shape[0] != n or t_rx.shape[0] != n:
         raise ValueError("raw_mm and t_rx must hold one entry per sensor")
     m = 0
@@ -160,22 +216,23 @@ def _place_rows(
         m = n
     else:
         for i in range(n):
-            if t_rx[i] != f[i, _F_T] or raw[i] != f[i, _F_RAW]:
+            if t_rx[i] != tab[i].t or raw[i] != tab[i].raw:
                 m += 1
     if m == 0:
         return 0, 0
     stream = m <= stream_max
     nc = 0
     for i in range(n):
+        row = tab[i]
         if force:
-            c = int(f[i, _F_RAW])
-            t_new = f[i, _F_T]
+            c = int(row.raw)
+            t_new = row.t
         else:
             c = int(raw[i])
             t_new = t_rx[i]
-            if t_new == f[i, _F_T] and c == f[i, _F_RAW]:
+            if t_new == row.t and c == row.raw:
                 continue
-        k = si[i, _I_FRAME]
+        k = row.frame
         # R column-major, then the translation
         r0 = frames[k, 0]
         r3 = frames[k, 1]
@@ -186,12 +243,12 @@ def _place_rows(
         r2 = frames[k, 6]
         r5 = frames[k, 7]
         r8 = frames[k, 8]
-        px = f[i, _F_P_LINK]
-        py = f[i, _F_P_LINK + 1]
-        pz = f[i, _F_P_LINK + 2]
-        ax = f[i, _F_A_LINK]
-        ay = f[i, _F_A_LINK + 1]
-        az = f[i, _F_A_LINK + 2]
+        px = row.p_link[0]
+        py = row.p_link[1]
+        pz = row.p_link[2]
+        ax = row.a_link[0]
+        ay = row.a_link[1]
+        az = row.a_link[2]
         ox = r0 * px + r1 * py + r2 * pz + frames[k, 9]
         oy = r3 * px + r4 * py + r5 * pz + frames[k, 10]
         oz = r6 * px + r7 * py + r8 * pz + frames[k, 11]
@@ -202,8 +259,8 @@ def _place_rows(
         qx = ox + d * bx
         qy = oy + d * by
         qz = oz + d * bz
-        lo = si[i, _I_MIN]
-        hi = si[i, _I_MAX]
+        lo = row.lo
+        hi = row.hi
         if lo <= c <= hi:
             code = POINT
         elif c > hi and c != DIST_FAULT:
@@ -213,54 +270,58 @@ def _place_rows(
         ok = code == POINT and math.isfinite(qx + qy + qz) and qz >= floor
         vr = 0.0
         if stream:
-            dt = t_new - f[i, _F_T]
-            if ok and s[i, _S_PUB] != 0 and 0.0 < dt <= dt_max:
+            dt = t_new - row.t
+            if ok and row.pub != 0 and 0.0 < dt <= dt_max:
                 step = (
-                    (qx - f[i, _F_POINT]) * bx
-                    + (qy - f[i, _F_POINT + 1]) * by
-                    + (qz - f[i, _F_POINT + 2]) * bz
+                    (qx - row.point[0]) * bx + (qy - row.point[1]) * by + (qz - row.point[2]) * bz
                 )
                 v = step / dt
                 if -VELOCITY_MAX < v < -VELOCITY_DEADBAND:
-                    vr = VELOCITY_ALPHA * v + (1.0 - VELOCITY_ALPHA) * f[i, _F_VR]
-            f[i, _F_VEL] = vr * bx
-            f[i, _F_VEL + 1] = vr * by
-            f[i, _F_VEL + 2] = vr * bz
+                    vr = VELOCITY_ALPHA * v + (1.0 - VELOCITY_ALPHA) * row.vr
+            row.vel[0] = vr * bx
+            row.vel[1] = vr * by
+            row.vel[2] = vr * bz
         else:  # a batch: no stream to difference
-            f[i, _F_VEL] = 0.0
-            f[i, _F_VEL + 1] = 0.0
-            f[i, _F_VEL + 2] = 0.0
-        f[i, _F_VR] = vr
-        f[i, _F_ORIGIN] = ox
-        f[i, _F_ORIGIN + 1] = oy
-        f[i, _F_ORIGIN + 2] = oz
-        f[i, _F_BEAM] = bx
-        f[i, _F_BEAM + 1] = by
-        f[i, _F_BEAM + 2] = bz
-        f[i, _F_POINT] = qx
-        f[i, _F_POINT + 1] = qy
-        f[i, _F_POINT + 2] = qz
-        f[i, _F_DIST] = d
-        f[i, _F_T] = t_new
-        f[i, _F_RAW] = c
-        s[i, _S_CODE] = code
-        s[i, _S_PUB] = 1 if ok else 0
-        s[i, _S_NOT_SELF] = 1
+            row.vel[0] = 0.0
+            row.vel[1] = 0.0
+            row.vel[2] = 0.0
+        row.vr = vr
+        row.origin[0] = ox
+        row.origin[1] = oy
+        row.origin[2] = oz
+        row.beam[0] = bx
+        row.beam[1] = by
+        row.beam[2] = bz
+        row.point[0] = qx
+        row.point[1] = qy
+        row.point[2] = qz
+        row.dist = d
+        row.t = t_new
+        row.raw = c
+        row.code = code
+        row.pub = 1 if ok else 0
+        row.not_self = 1
         if ok:
-            si[nc, _I_CAND] = i
-            cand_pts[nc, 0] = qx
-            cand_pts[nc, 1] = qy
-            cand_pts[nc, 2] = qz
+            cand.sensor[nc] = i
+            cand.points[nc, 0] = qx
+            cand.points[nc, 1] = qy
+            cand.points[nc, 2] = qz
             nc += 1
     # the capsule self filter (BodyModel.points_inside with a margin) on the candidates
+    cap_c = caps.center
+    cap_u = caps.axis
+    cap_h = caps.half_length
+    cap_r = caps.radius
+    cap_margin = caps.margin
+    cap_own = caps.own
     ncap = cap_h.shape[0]
     if ncap:
         nown = cap_own.shape[1]
         for j in range(nc):
-            x = cand_pts[j, 0]
-            y = cand_pts[j, 1]
-            z = cand_pts[j, 2]
-            sensor = si[j, _I_CAND]
+            x = cand.points[j, 0]
+            y = cand.points[j, 1]
+            z = cand.points[j, 2]
+            sensor = cand.sensor[j]
             for k in range(ncap):
                 if k < nown and cap_own[sensor, k]:
                     continue
@@ -277,89 +338,91 @@ def _place_rows(
                 ez = dz - zc * uz
                 r = max(cap_r[k] + cap_margin, 0.0)
                 if ex * ex + ey * ey + ez * ez <= r * r:
-                    s[sensor, _S_PUB] = 0
-                    s[sensor, _S_NOT_SELF] = 0
+                    tab[sensor].pub = 0
+                    tab[sensor].not_self = 0
                     break
     return m, nc
 
 
 @kernel
-def _apply_drops(drop: BoolArray, nc: int, s: Int8Array, si: IntArray) -> None:
+def _apply_drops(drop: BoolArray, nc: int, tab: SensorTable, cand: Candidates) -> None:
     """Mark the candidates the self filter dropped (``drop[j]`` for candidate ``j``)."""
     if drop.shape[0] != nc:
         raise ValueError("the self filter must return one flag per point")
     for j in range(nc):
         if drop[j]:
-            i = si[j, _I_CAND]
-            s[i, _S_PUB] = 0
-            s[i, _S_NOT_SELF] = 0
+            row = tab[cand.sensor[j]]
+            row.pub = 0
+            row.not_self = 0
 
 
 @kernel
 def _fill(
     t_rx: FloatArray,
-    f: FloatArray,
-    s: Int8Array,
-    si: IntArray,
+    tab: SensorTable,
+    cand: Candidates,
     nc: int,
     now: float,
     stale: float,
     memory_s: float,
-    cloud_p: FloatArray,
-    cloud_v: FloatArray,
-    cloud_id: IntArray,
-    capacity: int,
+    cloud: CloudBuffers,
 ) -> tuple[int, float, int, float]:
     """Obstacle memory, states and the cloud; returns ``(cloud n, cloud t, unknown, nearest)``."""
-    n = f.shape[0]
-    cap = min(capacity, cloud_p.shape[0], cloud_v.shape[0], cloud_id.shape[0])
+    n = tab.shape[0]
+    cloud_p = cloud.points
+    cloud_v = cloud.velocities
+    cloud_id = cloud.sensor_ids
+    cap = min(cloud.capacity, cloud_p.shape[0], cloud_v.shape[0], cloud_id.shape[0])
     if memory_s > 0.0:
         for j in range(nc):
-            i = si[j, _I_CAND]
-            if s[i, _S_PUB] != 0:
-                f[i, _F_MEM] = f[i, _F_POINT]
-                f[i, _F_MEM + 1] = f[i, _F_POINT + 1]
-                f[i, _F_MEM + 2] = f[i, _F_POINT + 2]
-                f[i, _F_MEM_T] = t_rx[i]
+            i = cand.sensor[j]
+            row = tab[i]
+            if row.pub != 0:
+                row.mem[0] = row.point[0]
+                row.mem[1] = row.point[1]
+                row.mem[2] = row.point[2]
+                row.mem_t = t_rx[i]
     n_unknown = 0
     nearest = math.inf
     t = now
     k = 0
     for i in range(n):
+        row = tab[i]
         fresh = now - t_rx[i] <= stale  # NaN is not fresh
-        state = s[i, _S_CODE] if fresh else UNKNOWN
-        s[i, _S_STATE] = state
+        state = row.code if fresh else UNKNOWN
+        row.state = state
         if state == UNKNOWN:
-            s[i, _S_UNKNOWN] = 1
+            row.unknown = 1
             n_unknown += 1
         else:
-            s[i, _S_UNKNOWN] = 0
-        if fresh and s[i, _S_PUB] != 0:
-            s[i, _S_KEPT] = 1
-            if f[i, _F_DIST] < nearest:
-                nearest = f[i, _F_DIST]
+            row.unknown = 0
+        if fresh and row.pub != 0:
+            row.kept = 1
+            if row.dist < nearest:
+                nearest = row.dist
             if k < cap:
-                cloud_p[k, 0] = f[i, _F_POINT]
-                cloud_p[k, 1] = f[i, _F_POINT + 1]
-                cloud_p[k, 2] = f[i, _F_POINT + 2]
-                cloud_v[k, 0] = f[i, _F_VEL]
-                cloud_v[k, 1] = f[i, _F_VEL + 1]
-                cloud_v[k, 2] = f[i, _F_VEL + 2]
+                cloud_p[k, 0] = row.point[0]
+                cloud_p[k, 1] = row.point[1]
+                cloud_p[k, 2] = row.point[2]
+                cloud_v[k, 0] = row.vel[0]
+                cloud_v[k, 1] = row.vel[1]
+                cloud_v[k, 2] = row.vel[2]
                 cloud_id[k] = i
                 if k == 0 or t_rx[i] > t:
                     t = t_rx[i]
                 k += 1
         else:
-            s[i, _S_KEPT] = 0
+            row.kept = 0
     if memory_s > 0.0:
         since = now - memory_s
         for i in range(n):
             if k >= cap:
                 break
-            if f[i, _F_MEM_T] >= since and s[i, _S_KEPT] == 0:
-                cloud_p[k, 0] = f[i, _F_MEM]
-                cloud_p[k, 1] = f[i, _F_MEM + 1]
-                cloud_p[k, 2] = f[i, _F_MEM + 2]
+            row = tab[i]
+            if row.mem_t >= since and row.kept == 0:
+                cloud_p[k, 0] = row.mem[0]
+                cloud_p[k, 1] = row.mem[1]
+                cloud_p[k, 2] = row.mem[2]
                 cloud_v[k, 0] = 0.0
                 cloud_v[k, 1] = 0.0
                 cloud_v[k, 2] = 0.0
@@ -370,18 +433,50 @@ def _fill(
     return k, t, n_unknown, nearest
 
 
+# -- the entry points (called from Python with plain arrays) ---------------------------------
+
+
+@kernel
+def _place(
+    raw: NDArray[np.uint16],
+    t_rx: FloatArray,
+    frames: FloatArray,
+    tab: SensorTable,
+    cand_sensor: IntArray,
+    cand_points: FloatArray,
+    cap_c: FloatArray,
+    cap_u: FloatArray,
+    cap_h: FloatArray,
+    cap_r: FloatArray,
+    cap_margin: float,
+    cap_own: BoolArray,
+    force: bool,
+    stream_max: int,
+    floor: float,
+    dt_max: float,
+) -> tuple[int, int]:
+    """:func:`_place_rows`; returns ``(rows placed, candidates)``."""
+    cand = Candidates(cand_sensor, cand_points)
+    caps = Capsules(cap_c, cap_u, cap_h, cap_r, cap_margin, cap_own)
+    return _place_rows(raw, t_rx, frames, tab, cand, caps, force, stream_max, floor, dt_max)
+
+
+@kernel
+def _drop(
+    drop: BoolArray, nc: int, tab: SensorTable, cand_sensor: IntArray, cand_points: FloatArray
+) -> None:
+    """:func:`_apply_drops`."""
+    _apply_drops(drop, nc, tab, Candidates(cand_sensor, cand_points))
+
+
 @kernel
 def _cycle(
     raw: NDArray[np.uint16],
     t_rx: FloatArray,
     frames: FloatArray,
-    f: FloatArray,
-    s: Int8Array,
-    si: IntArray,
-    cand_pts: FloatArray,
-    stream_max: int,
-    floor: float,
-    dt_max: float,
+    tab: SensorTable,
+    cand_sensor: IntArray,
+    cand_points: FloatArray,
     cap_c: FloatArray,
     cap_u: FloatArray,
     cap_h: FloatArray,
@@ -389,6 +484,9 @@ def _cycle(
     cap_margin: float,
     cap_own: BoolArray,
     py_filter: bool,
+    stream_max: int,
+    floor: float,
+    dt_max: float,
     now: float,
     stale: float,
     memory_s: float,
@@ -402,30 +500,13 @@ def _cycle(
     Returns ``(placed, candidates, cloud n, cloud t, unknown, nearest)``; cloud n is -1 when
     the Python self filter must run on the candidates before :func:`_finish`.
     """
-    placed, nc = _place_rows(
-        raw,
-        t_rx,
-        frames,
-        f,
-        s,
-        si,
-        cand_pts,
-        False,
-        stream_max,
-        floor,
-        dt_max,
-        cap_c,
-        cap_u,
-        cap_h,
-        cap_r,
-        cap_margin,
-        cap_own,
-    )
+    cand = Candidates(cand_sensor, cand_points)
+    caps = Capsules(cap_c, cap_u, cap_h, cap_r, cap_margin, cap_own)
+    placed, nc = _place_rows(raw, t_rx, frames, tab, cand, caps, False, stream_max, floor, dt_max)
     if py_filter and nc > 0:
         return placed, nc, -1, 0.0, 0, 0.0
-    n, t, n_unknown, nearest = _fill(
-        t_rx, f, s, si, nc, now, stale, memory_s, cloud_p, cloud_v, cloud_id, capacity
-    )
+    cloud = CloudBuffers(cloud_p, cloud_v, cloud_id, capacity)
+    n, t, n_unknown, nearest = _fill(t_rx, tab, cand, nc, now, stale, memory_s, cloud)
     return placed, nc, n, t, n_unknown, nearest
 
 
@@ -433,9 +514,9 @@ def _cycle(
 def _finish(
     drop: BoolArray,
     t_rx: FloatArray,
-    f: FloatArray,
-    s: Int8Array,
-    si: IntArray,
+    tab: SensorTable,
+    cand_sensor: IntArray,
+    cand_points: FloatArray,
     nc: int,
     now: float,
     stale: float,
@@ -446,8 +527,10 @@ def _finish(
     capacity: int,
 ) -> tuple[int, float, int, float]:
     """The rest of :func:`_cycle` once the Python self filter returned ``drop``."""
-    _apply_drops(drop, nc, s, si)
-    return _fill(t_rx, f, s, si, nc, now, stale, memory_s, cloud_p, cloud_v, cloud_id, capacity)
+    cand = Candidates(cand_sensor, cand_points)
+    _apply_drops(drop, nc, tab, cand)
+    cloud = CloudBuffers(cloud_p, cloud_v, cloud_id, capacity)
+    return _fill(t_rx, tab, cand, nc, now, stale, memory_s, cloud)
 
 
 _NO_CAPS_2D: Final = np.zeros((2, 6))[:, :3]  # zero capsules, laid out like BodyModel's views
@@ -474,7 +557,7 @@ class Localizer:
             disables floor removal.
 
     Attributes (valid after :meth:`update`, all preallocated, length n = sensors; they are
-    views of the localizer's per-sensor tables, written in place):
+    views of the fields of the localizer's per-sensor records, written in place):
         state: ``int8 (n,)`` POINT / FREE / UNKNOWN.
         unknown_mask: ``bool (n,)`` state == UNKNOWN.
         n_unknown: count of unknown sensors.
@@ -528,38 +611,37 @@ class Localizer:
         M = layout.sensor_mount
         a_local = np.einsum("nij,nj->ni", M[:, :3, :3], layout.sensor_axis)
         a_local /= np.linalg.norm(a_local, axis=1, keepdims=True)
-        # the per-sensor tables the kernels work on (see the _F_/_S_/_I_ columns)
-        f = np.zeros((n, _NF))
-        f[:, _F_T] = np.nan
-        f[:, _F_RAW] = 0.0
-        f[:, _F_MEM_T] = -np.inf
-        f[:, _F_P_LINK : _F_P_LINK + 3] = M[:, :3, 3]
-        f[:, _F_A_LINK : _F_A_LINK + 3] = a_local
-        s = np.zeros((n, _NS), dtype=np.int8)
-        s[:, _S_STATE] = UNKNOWN
-        s[:, _S_UNKNOWN] = 1
-        s[:, _S_CODE] = UNKNOWN
-        s[:, _S_NOT_SELF] = 1
-        si = np.zeros((n, _NI), dtype=np.int64)
-        si[:, _I_FRAME] = [fids[slot[link]] for link in layout.sensor_link]
+        # the per-sensor records the kernels work on (SENSOR_DTYPE) and the candidates' scratch
+        tab = np.zeros(n, dtype=(np.record, SENSOR_DTYPE))  # tab[i].field also in Python
+        tab["t"] = np.nan
+        tab["raw"] = 0.0
+        tab["mem_t"] = -np.inf
+        tab["p_link"] = M[:, :3, 3]
+        tab["a_link"] = a_local
+        tab["state"] = UNKNOWN
+        tab["unknown"] = 1
+        tab["code"] = UNKNOWN
+        tab["not_self"] = 1
+        tab["frame"] = [fids[slot[link]] for link in layout.sensor_link]
         # range limits in the wire's mm codes: a POINT needs min <= code <= max (codes above
         # 0xFFFD are FREE/FAULT, so max is clipped there); between max and 0xFFFE a code is
         # FREE, below min UNKNOWN (min <= max + 1 always: min_range < max_range is validated)
-        si[:, _I_MIN] = np.clip(np.ceil(layout.min_range * 1000.0 - 1e-6), 0, 0xFFFD)
-        si[:, _I_MAX] = np.clip(np.floor(layout.max_range * 1000.0 + 1e-6), 0, 0xFFFD)
-        self._f, self._s, self._si = f, s, si
+        tab["lo"] = np.clip(np.ceil(layout.min_range * 1000.0 - 1e-6), 0, 0xFFFD)
+        tab["hi"] = np.clip(np.floor(layout.max_range * 1000.0 + 1e-6), 0, 0xFFFD)
+        self._tab: SensorTable = tab
+        self._cand_sensor = np.zeros(n, dtype=np.int64)
         self._cand_pts = np.zeros((n, 3))
-        self.origins: FloatArray = f[:, _F_ORIGIN : _F_ORIGIN + 3]
-        self.beams: FloatArray = f[:, _F_BEAM : _F_BEAM + 3]
-        self.points: FloatArray = f[:, _F_POINT : _F_POINT + 3]
-        self.distances: FloatArray = f[:, _F_DIST]
-        self.t_placed: FloatArray = f[:, _F_T]
-        self.velocities: FloatArray = f[:, _F_VEL : _F_VEL + 3]
-        self.mem_points: FloatArray = f[:, _F_MEM : _F_MEM + 3]
-        self.mem_t: FloatArray = f[:, _F_MEM_T]
-        self.state: Int8Array = s[:, _S_STATE]
-        self.unknown_mask: BoolArray = s[:, _S_UNKNOWN].view(np.bool_)
-        self.kept: BoolArray = s[:, _S_KEPT].view(np.bool_)
+        self.origins: FloatArray = tab["origin"]
+        self.beams: FloatArray = tab["beam"]
+        self.points: FloatArray = tab["point"]
+        self.distances: FloatArray = tab["dist"]
+        self.t_placed: FloatArray = tab["t"]
+        self.velocities: FloatArray = tab["vel"]
+        self.mem_points: FloatArray = tab["mem"]
+        self.mem_t: FloatArray = tab["mem_t"]
+        self.state: Int8Array = tab["state"]
+        self.unknown_mask: BoolArray = tab["unknown"].view(np.bool_)
+        self.kept: BoolArray = tab["kept"].view(np.bool_)
         self.n_unknown = n
         self.n_placed = 0
         self._n_kept = 0
@@ -574,47 +656,23 @@ class Localizer:
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """Run every kernel once on scratch copies of the tables, leaving the state alone.
+        """Run every kernel once on scratch copies of the records, leaving the state alone.
 
         That compiles them, or loads them from numba's on-disk cache, so that no control cycle
         ever waits for numba.
         """
         n = self.n_sensors
-        f, s, si, cand = self._f.copy(), self._s.copy(), self._si.copy(), self._cand_pts.copy()
+        tab, cs, cp = self._tab.copy(), self._cand_sensor.copy(), self._cand_pts.copy()
         raw, t = np.zeros(n, dtype=np.uint16), np.zeros(n)
         pts, vel, ids = np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1, dtype=np.int64)
         no_drop = np.zeros(0, dtype=np.bool_)
         c, u, h, r, margin, own, _ = self._caps()
         fr = self._frames
-        _place_rows(raw, t, fr, f, s, si, cand, True, 0, 0.0, 1.0, c, u, h, r, margin, own)
-        _apply_drops(no_drop, 0, s, si)
-        _cycle(
-            raw,
-            t,
-            fr,
-            f,
-            s,
-            si,
-            cand,
-            0,
-            0.0,
-            1.0,
-            c,
-            u,
-            h,
-            r,
-            margin,
-            own,
-            True,
-            0.0,
-            1.0,
-            1.0,
-            pts,
-            vel,
-            ids,
-            1,
-        )
-        _finish(no_drop, t, f, s, si, 0, 0.0, 1.0, 1.0, pts, vel, ids, 1)
+        _place(raw, t, fr, tab, cs, cp, c, u, h, r, margin, own, True, 0, 0.0, 1.0)
+        _drop(no_drop, 0, tab, cs, cp)
+        args = (c, u, h, r, margin, own, True, 0, 0.0, 1.0, 0.0, 1.0, 1.0, pts, vel, ids, 1)
+        _cycle(raw, t, fr, tab, cs, cp, *args)
+        _finish(no_drop, t, tab, cs, cp, 0, 0.0, 1.0, 1.0, pts, vel, ids, 1)
 
     # -- the link transforms -----------------------------------------------------------------
     def _bind(self, kin: Kinematics, zero_copy: bool = True) -> None:
@@ -649,7 +707,7 @@ class Localizer:
         else:
             self._frames = np.zeros((nf, _SE3_DOUBLES))
             self._copy_frames = True
-        self._used_frames = sorted({int(k) for k in self._si[:, _I_FRAME]})
+        self._used_frames = sorted({int(k) for k in self._tab["frame"]})
 
     def _sync_frames(self, kin: Kinematics) -> None:
         """Rebind to a new ``kin.data``, or copy the used placements (the fallback)."""
@@ -695,28 +753,27 @@ class Localizer:
             self._sync_frames(kin)
         c, u, h, r, margin, own, py = self._caps()
         floor = -math.inf if self.floor_z is None else float(self.floor_z)
-        _, nc = _place_rows(
+        _, nc = _place(
             np.zeros(self.n_sensors, dtype=np.uint16),
             self.t_placed.copy(),
             self._frames,
-            self._f,
-            self._s,
-            self._si,
+            self._tab,
+            self._cand_sensor,
             self._cand_pts,
-            True,
-            _SCALAR_MAX,
-            floor,
-            float(self.velocity_dt_max),
             c,
             u,
             h,
             r,
             margin,
             own,
+            True,
+            _SCALAR_MAX,
+            floor,
+            float(self.velocity_dt_max),
         )
         if py and nc and self.self_filter is not None:
             drop = np.ascontiguousarray(self.self_filter(self._cand_pts[:nc]), dtype=np.bool_)
-            _apply_drops(drop, nc, self._s, self._si)
+            _drop(drop, nc, self._tab, self._cand_sensor, self._cand_pts)
 
     # -- the cycle ---------------------------------------------------------------------------
     def update(
@@ -747,7 +804,6 @@ class Localizer:
         sf = self.self_filter
         c, u, h, r, margin, own, py = self._caps()
         fz = self.floor_z
-        f, s, si = self._f, self._s, self._si
         # floats, whatever the caller set: another argument type would compile the kernel anew
         now = float(now)
         stale = float(self.stale_after)
@@ -756,13 +812,9 @@ class Localizer:
             raw_mm,
             t_rx,
             self._frames,
-            f,
-            s,
-            si,
+            self._tab,
+            self._cand_sensor,
             self._cand_pts,
-            _SCALAR_MAX,
-            -math.inf if fz is None else float(fz),
-            float(self.velocity_dt_max),
             c,
             u,
             h,
@@ -770,6 +822,9 @@ class Localizer:
             margin,
             own,
             py,
+            _SCALAR_MAX,
+            -math.inf if fz is None else float(fz),
+            float(self.velocity_dt_max),
             now,
             stale,
             memory_s,
@@ -783,9 +838,9 @@ class Localizer:
             n, t, n_unknown, nearest = _finish(
                 drop,
                 t_rx,
-                f,
-                s,
-                si,
+                self._tab,
+                self._cand_sensor,
+                self._cand_pts,
                 nc,
                 now,
                 stale,
