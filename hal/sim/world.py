@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pybullet as pb
@@ -89,51 +90,73 @@ def _place_capsules(poses: FloatArray, rows: IntArray, local: FloatArray, out: F
         transform_points(poses, rows[k], local[n + k : n + k + 1], out[n + k : n + k + 1])
 
 
+class Ray(NamedTuple):
+    """A ray ``o + t d`` (m; ``t`` runs over [0, 1] along its length) and ``dd = |d|²``."""
+
+    ox: float
+    oy: float
+    oz: float
+    dx: float
+    dy: float
+    dz: float
+    dd: float
+
+
+class Scene(NamedTuple):
+    """What a cast's rays may hit: a :class:`SensingWorld`'s arrays and body ids.
+
+    Attributes:
+        floor: body id of the plane z = 0 (none if negative).
+        sphere_centre, sphere_radius, sphere_body: the spheres (m) and their body ids.
+        box_centre, box_half, box_body: the axis-aligned boxes (m) and their body ids.
+        segments: ``(2k, 3)`` the robot proxy's capsule ends, a's then b's (m).
+        radius: ``(k,)`` the capsules' radii (m).
+        robot: body id of the proxy.
+
+    """
+
+    floor: int
+    sphere_centre: FloatArray
+    sphere_radius: FloatArray
+    sphere_body: IntArray
+    box_centre: FloatArray
+    box_half: FloatArray
+    box_body: IntArray
+    segments: FloatArray
+    radius: FloatArray
+    robot: int
+
+
+class RayHits(NamedTuple):
+    """Per ray: the body hit first (-1: none), the hit's fraction (1.0: none), doubt (0/1)."""
+
+    bodies: IntArray
+    fractions: FloatArray
+    doubt: IntArray
+
+
 @kernel
-def _sphere_entry(
-    ox: float,
-    oy: float,
-    oz: float,
-    dx: float,
-    dy: float,
-    dz: float,
-    cx: float,
-    cy: float,
-    cz: float,
-    rr: float,
-    dd: float,
-) -> float:
-    """Smallest t >= 0 with |o + t d - c| = r (``rr`` = r², ``dd`` = |d|²), or -1."""
-    ux, uy, uz = ox - cx, oy - cy, oz - cz
-    b = ux * dx + uy * dy + uz * dz
+def _sphere_entry(ray: Ray, cx: float, cy: float, cz: float, rr: float) -> float:
+    """Smallest t >= 0 with |o + t d - c| = r (``rr`` = r²), or -1."""
+    ux, uy, uz = ray.ox - cx, ray.oy - cy, ray.oz - cz
+    b = ux * ray.dx + uy * ray.dy + uz * ray.dz
     c = ux * ux + uy * uy + uz * uz - rr
-    h = b * b - dd * c
+    h = b * b - ray.dd * c
     if h < 0.0:
         return -1.0
-    t = (-b - math.sqrt(h)) / dd
+    t = (-b - math.sqrt(h)) / ray.dd
     return t if t >= 0.0 else -1.0
 
 
 @kernel
-def _capsule_entry(
-    ox: float,
-    oy: float,
-    oz: float,
-    dx: float,
-    dy: float,
-    dz: float,
-    dd: float,
-    seg: FloatArray,
-    k: int,
-    n: int,
-    r: float,
-) -> float:
+def _capsule_entry(ray: Ray, seg: FloatArray, k: int, n: int, r: float) -> float:
     """First entry t >= 0 of the ray o + t d into capsule ``k`` (ends ``seg[k]``, ``seg[n+k]``).
 
     -1 when it enters none, or starts inside (as for Bullet's convex shapes, no hit then).
     From outside the capsule (convex), the first entry is the earliest entry into one of its
     pieces: the side of the finite cylinder, or either end sphere.
     """
+    ox, oy, oz, dx, dy, dz, dd = ray
     ax, ay, az = seg[k, 0], seg[k, 1], seg[k, 2]
     bx, by, bz = seg[n + k, 0], seg[n + k, 1], seg[n + k, 2]
     rr = r * r
@@ -159,10 +182,10 @@ def _capsule_entry(
             y = uw + tc * ud
             if tc >= 0.0 and 0.0 <= y <= uu:
                 t = tc
-    ta = _sphere_entry(ox, oy, oz, dx, dy, dz, ax, ay, az, rr, dd)
+    ta = _sphere_entry(ray, ax, ay, az, rr)
     if ta >= 0.0 and (t < 0.0 or ta < t):
         t = ta
-    tb = _sphere_entry(ox, oy, oz, dx, dy, dz, bx, by, bz, rr, dd)
+    tb = _sphere_entry(ray, bx, by, bz, rr)
     if tb >= 0.0 and (t < 0.0 or tb < t):
         t = tb
     return t
@@ -181,28 +204,69 @@ def _slab(o: float, d: float, e: float, t0: float, t1: float) -> tuple[float, fl
 
 
 @kernel
-def _box_entry(
-    ox: float,
-    oy: float,
-    oz: float,
-    dx: float,
-    dy: float,
-    dz: float,
-    c: FloatArray,
-    h: FloatArray,
-    k: int,
-) -> float:
+def _box_entry(ray: Ray, c: FloatArray, h: FloatArray, k: int) -> float:
     """First entry t >= 0 of the ray into axis-aligned box ``k`` (centre, half extents), or -1.
 
     The entry is the latest of the three slabs' entries, if before the earliest exit; a ray
     starting inside (entry below 0) reports none.
     """
-    t0, t1 = _slab(ox - c[k, 0], dx, h[k, 0], -math.inf, math.inf)
-    t0, t1 = _slab(oy - c[k, 1], dy, h[k, 1], t0, t1)
-    t0, t1 = _slab(oz - c[k, 2], dz, h[k, 2], t0, t1)
+    t0, t1 = _slab(ray.ox - c[k, 0], ray.dx, h[k, 0], -math.inf, math.inf)
+    t0, t1 = _slab(ray.oy - c[k, 1], ray.dy, h[k, 1], t0, t1)
+    t0, t1 = _slab(ray.oz - c[k, 2], ray.dz, h[k, 2], t0, t1)
     if t0 > t1 or t0 < 0.0:
         return -1.0
     return t0
+
+
+@kernel
+def _cast(starts: FloatArray, ends: FloatArray, scene: Scene, hits: RayHits) -> None:
+    """Each ray's nearest hit ``starts[i] -> ends[i]``: body id and fraction, or (-1, 1.0).
+
+    The floor (the plane z = 0, both sides), the spheres and boxes and the robot proxy's
+    capsules of ``scene``. ``hits.doubt[i]`` is 1 where the nearest hit is a capsule (the robot
+    may stop the ray there or later, or not at all), else 0.
+    """
+    floor = scene.floor
+    robot = scene.robot
+    s_centre = scene.sphere_centre
+    s_radius = scene.sphere_radius
+    s_body = scene.sphere_body
+    b_body = scene.box_body
+    radius = scene.radius
+    n = radius.shape[0]
+    for i in range(starts.shape[0]):
+        ox, oy, oz = starts[i, 0], starts[i, 1], starts[i, 2]
+        dx, dy, dz = ends[i, 0] - ox, ends[i, 1] - oy, ends[i, 2] - oz
+        dd = dx * dx + dy * dy + dz * dz
+        ray = Ray(ox, oy, oz, dx, dy, dz, dd)
+        best = 2.0
+        hit = -1
+        if floor >= 0 and dz != 0.0 and oz * (oz + dz) <= 0.0:
+            best = -oz / dz
+            hit = floor
+        for k in range(s_radius.shape[0]):
+            rk = s_radius[k]
+            t = _sphere_entry(ray, s_centre[k, 0], s_centre[k, 1], s_centre[k, 2], rk * rk)
+            if 0.0 <= t < best:
+                best = t
+                hit = s_body[k]
+        for k in range(scene.box_half.shape[0]):
+            t = _box_entry(ray, scene.box_centre, scene.box_half, k)
+            if 0.0 <= t < best:
+                best = t
+                hit = b_body[k]
+        for k in range(n):
+            t = _capsule_entry(ray, scene.segments, k, n, radius[k])
+            if 0.0 <= t < best:
+                best = t
+                hit = robot
+        hits.doubt[i] = 1 if hit == robot and best <= 1.0 else 0
+        if hit >= 0 and best <= 1.0:
+            hits.bodies[i] = hit
+            hits.fractions[i] = best
+        else:
+            hits.bodies[i] = -1
+            hits.fractions[i] = 1.0
 
 
 @kernel
@@ -223,47 +287,9 @@ def _ray_scene(
     fractions: FloatArray,
     doubt: IntArray,
 ) -> None:
-    """Each ray's nearest hit ``starts[i] -> ends[i]``: body id and fraction, or (-1, 1.0).
-
-    The floor (the plane z = 0, both sides, body ``floor``; none if negative), the spheres and
-    boxes (``*_body``) and the robot proxy's capsules (``seg``: a's then b's; body ``robot``).
-    ``doubt[i]`` is 1 where the nearest hit is a capsule (the robot may stop the ray there or
-    later, or not at all), else 0.
-    """
-    n = radius.shape[0]
-    for i in range(starts.shape[0]):
-        ox, oy, oz = starts[i, 0], starts[i, 1], starts[i, 2]
-        dx, dy, dz = ends[i, 0] - ox, ends[i, 1] - oy, ends[i, 2] - oz
-        dd = dx * dx + dy * dy + dz * dz
-        best = 2.0
-        hit = -1
-        if floor >= 0 and dz != 0.0 and oz * (oz + dz) <= 0.0:
-            best = -oz / dz
-            hit = floor
-        for k in range(s_radius.shape[0]):
-            rk = s_radius[k]
-            cx, cy, cz = s_centre[k, 0], s_centre[k, 1], s_centre[k, 2]
-            t = _sphere_entry(ox, oy, oz, dx, dy, dz, cx, cy, cz, rk * rk, dd)
-            if 0.0 <= t < best:
-                best = t
-                hit = s_body[k]
-        for k in range(b_half.shape[0]):
-            t = _box_entry(ox, oy, oz, dx, dy, dz, b_centre, b_half, k)
-            if 0.0 <= t < best:
-                best = t
-                hit = b_body[k]
-        for k in range(n):
-            t = _capsule_entry(ox, oy, oz, dx, dy, dz, dd, seg, k, n, radius[k])
-            if 0.0 <= t < best:
-                best = t
-                hit = robot
-        doubt[i] = 1 if hit == robot and best <= 1.0 else 0
-        if hit >= 0 and best <= 1.0:
-            bodies[i] = hit
-            fractions[i] = best
-        else:
-            bodies[i] = -1
-            fractions[i] = 1.0
+    """:func:`_cast` on plain arrays (from Python: numba types tuple arguments slowly)."""
+    scene = Scene(floor, s_centre, s_radius, s_body, b_centre, b_half, b_body, seg, radius, robot)
+    _cast(starts, ends, scene, RayHits(bodies, fractions, doubt))
 
 
 class SensingWorld:
