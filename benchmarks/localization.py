@@ -12,13 +12,13 @@ is timed separately with ``perf_counter``:
   cycle, reported as "placed"), states of all sensors, cloud fill. ``--self-filter`` adds the
   daemon's self filter (``BodyModel.points_inside`` with the configured margin, called from
   Python as skind.runtime.builder wires it), evaluated on the newly placed points only;
-  ``--capsule-filter`` the same test as a :class:`~skind.perception.localizer.CapsuleSelfFilter`,
+  ``--capsule-filter`` the same test as a :class:`~skind.perception.self_filter.CapsuleSelfFilter`,
   evaluated inside the localizer's compiled kernel. ``--memory S`` turns the obstacle memory
   on. ``--daemon`` is the daemon's configuration: ``--self-filter`` and the configured memory.
 * ``perception``: ``poll`` + ``localize``: the skin's share of the control cycle.
 * ``emulator``: :meth:`SkinEmulator.tick` (ray casts of the due units, frames encoded and sent
   on two virtual buses with one listener each, or two with ``--recorder``), which the daemon
-  runs after the cycle's compute time.
+  runs in the arm's advance(), after the cycle's compute time.
 * ``skin loop``: ``kin.update`` + ``perception`` + ``emulator``: a loop with the emulated skin
   and no controller (with a self filter, ``kin.update`` includes the body model's update, as
   in the daemon's cycle).

@@ -34,8 +34,8 @@ Where the rays go (``rays``): by default (``auto``, when the world has one) into
 its body model, all in closed form; the few rays that meet a capsule first are cast again at
 the robot's real collision meshes, so that readings (the arm's own included) are those of the
 meshes. With ``meshes`` every ray goes to the world's pybullet client, at the real meshes
-(Bullet's convex cast against a mesh costs ~11 µs a ray). Either way a unit's rays are
-precomputed once in its link's frame and hits name the same body ids.
+(Bullet's iterative convex cast against a mesh is far slower than a closed form). Either way
+a unit's rays are precomputed once in its link's frame and hits name the same body ids.
 
 The hot path (one tick per control cycle) does no per-sensor work in Python. With the sensing
 world, one forward-kinematics query (``getLinkStates`` with ``computeForwardKinematics``, which
@@ -47,8 +47,8 @@ attaches to a link (``rayTestBatch``'s ``parentObjectUniqueId``/``parentLinkInde
 ``rayTestBatch`` per link among the due units after one forward-kinematics pass. Rays and
 obstacles are then those of the world's current joint positions. The schedules are small heaps
 of plain floats, and only the due units are touched. The cost left is mostly python-can's
-virtual ``send`` (about 2 µs per frame and receiver, much of it the deep copy python-can makes
-per receiver, see :class:`_Frame`).
+virtual ``send`` (per frame and receiver, much of it the deep copy python-can makes per
+receiver, see :class:`_Frame`).
 
 Fault knobs for tests, mutable at run time: ``drop_rate`` (a frame never reaches the bus; its
 counter still advanced, so the receiver counts it lost), ``corrupt_rate`` (one bit flipped after
@@ -157,8 +157,8 @@ class _Frame(can.Message):
     """A reusable outgoing frame whose deep copy is cheap.
 
     python-can's virtual bus deep-copies every sent message once per listener, and
-    ``Message.__deepcopy__`` re-runs the validating constructor (about 12 µs). This subclass
-    returns an equivalent plain :class:`can.Message` built slot by slot (about 1 µs).
+    ``Message.__deepcopy__`` re-runs the validating constructor. This subclass returns an
+    equivalent plain :class:`can.Message` built slot by slot, without the validation.
     """
 
     __slots__ = ()
@@ -275,7 +275,7 @@ class SkinEmulator:
         self.world = world
         #: where the rays are cast: ``sensing`` (the world's sensing world: primitive shapes,
         #: the robot as its capsule proxy, closed forms) or ``meshes`` (the world's pybullet
-        #: client: the robot's real collision meshes, about 20x slower per ray)
+        #: client: the robot's real collision meshes, much slower per ray)
         self.rays = "sensing" if rays == "sensing" or (rays == "auto" and sensing) else "meshes"
         #: full cone angle (rad) of every sensor's field of view, sampled by ``fov_rays`` rays
         #: on a cone at 0.7 x the half angle around the beam (0 rays: a pencil beam). Like a
@@ -663,7 +663,7 @@ class SkinEmulator:
         m = self._rays_per_sensor
         # After stepSimulation, pybullet's link transforms and collision shapes lag the joint
         # positions by one step until a forward-kinematics pass; one pass updates every link
-        # (resetJointState, the kinematic world, makes one itself; a second costs ~2 µs).
+        # (resetJointState, the kinematic world, makes one itself; a second one is wasted).
         pb.getLinkState(
             w.robot, self._fk_link, computeForwardKinematics=1, physicsClientId=w.client
         )

@@ -10,10 +10,10 @@ hit, in primitive shapes cast in closed form: the floor plane, a mirror of every
 in sync by :meth:`SimWorld.add_sphere`, :meth:`~SimWorld.add_box` and
 :meth:`~SimWorld.move_obstacle`) and a proxy of the robot made of capsules, moved to the robot's
 link poses by :meth:`SimWorld.sense_poses`; the capsules contain the collision meshes, against
-which the skin emulator casts again (in this client) only the few rays the capsules stop. Bullet
-casts a ray against the Panda's convex
-collision meshes in about 11 µs, and the skin casts tens of rays per 1 ms cycle. The physics and
-the ground truth stay on the real collision meshes.
+which the skin emulator casts again (in this client) only the few rays the capsules stop:
+Bullet's casts against the Panda's convex collision meshes are slow next to a closed form, and
+the skin casts tens of rays per 1 ms cycle. The physics and the ground truth stay on the real
+collision meshes.
 
 Contacts between the floor and robot links that can never reach it (the fixed base, and links
 whose frame origin no joint moves while their collision geometry stays clear of the floor) are
@@ -299,10 +299,10 @@ class SensingWorld:
     proxy of the robot made of capsules, each ray cast analytically (numba, :meth:`ray_test`).
     Hits name the bodies of the :class:`SimWorld` they stand for (its floor, its obstacles,
     ``robot`` for the proxy), so a reading means the same in either world. Bullet casts a ray
-    against a convex mesh in about 11 µs and against a capsule in about 1.5 µs (an iterative
-    convex cast, for every capsule whose AABB the ray crosses, and rays leaving the arm's
-    surface cross several); a closed form costs tens of nanoseconds, and the tens of rays of a
-    1 ms cycle need no round trip through pybullet. As with Bullet's convex shapes, a ray that
+    at a convex mesh or a capsule iteratively (a convex cast for every shape whose AABB the ray
+    crosses, and rays leaving the arm's surface cross several); a closed form is orders of
+    magnitude cheaper, and the tens of rays of a 1 ms cycle need no round trip through
+    pybullet. As with Bullet's convex shapes, a ray that
     starts inside a sphere, box or capsule does not hit it (Bullet itself is not consistent
     there: a ray from inside its sphere reports a hit at 0 about half the time); the plane is
     hit from both sides. Closed forms are exact where Bullet's casts stop up to about a
