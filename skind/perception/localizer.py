@@ -65,7 +65,7 @@ from skind.perception.layout import ResolvedLayout
 from skind.perception.self_filter import CapsuleSelfFilter, SelfFilter
 from skind.types import ObstacleCloud
 
-__all__ = ["FREE", "POINT", "UNKNOWN", "Localizer"]
+__all__ = ["FREE", "POINT", "SENSOR_DTYPE", "UNKNOWN", "Localizer"]
 
 
 POINT: Final = 1
