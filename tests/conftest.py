@@ -11,9 +11,9 @@ from can.interfaces import virtual
 
 from hal.sim.world import SimWorld
 from skind.config import BodyConfig, IkConfig, JointLimits, RobotConfig
+from skind.config.skin import SkinConfig
 from skind.model.kinematics import Kinematics, resolve_urdf
-from skind.perception.layout import SkinConfig
-from skind.runtime.builder import sensing_proxy
+from skind.runtime.simulation import sensing_proxy
 from tests.support import JOINTS, Q_HOME, SIM_URDF, unique_channels
 
 

@@ -9,9 +9,9 @@ from skind.config.controller import ControllerConfig
 from skind.config.hal import HalConfig
 from skind.config.loop import LoopConfig
 from skind.config.robot import RobotConfig
+from skind.config.skin import SkinConfig
 from skind.config.workspace import Workspace
 from skind.config.zenoh import ZenohConfig
-from skind.perception.layout import SkinConfig
 
 
 class SkindConfig(Model):

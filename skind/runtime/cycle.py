@@ -10,7 +10,7 @@
     6. controller.compute(...)     skind.control           joint-velocity command (rad/s)
     7. limiter.step(target)        skind.control.limiter   ruckig: velocity, acceleration, jerk
     8. arm.write(cmd)              hal backend
-       arm.advance(), emulator     hal (simulation only)   the world moves one period
+       arm.advance()               hal (simulation only)   the world and its skin move one period
     9. telemetry.offer_*(...)      skind.api.server        copied out; sent by its own thread
 
 Compute time is taken from after the read (which may block on the robot's clock) to after the
@@ -113,11 +113,7 @@ class ControlCycle(ABC):
             self._enter_fault(arm.last_error or f"{arm.name}: write failed")
             return
         self.stats.record(time.perf_counter() - t0, late)
-        arm.advance()
-        if c.emulator is not None:
-            if c.kinematic_world is not None:
-                c.kinematic_world.set_joints(st.q, st.dq)
-            c.emulator.tick(arm_time(arm, st))
+        arm.advance()  # the world moves one period (simulation only; hal.sim.skin_arm)
         if c.recorder is not None:
             c.recorder.record_joints(st.t, st.q, st.dq)
         self.cycles += 1
@@ -225,8 +221,3 @@ def max_abs(x: FloatArray) -> float:
         if a > peak or a != a:
             peak = a
     return float(peak)
-
-
-def arm_time(arm: ArmBackend, st: JointState) -> float:
-    """The world's time after ``advance`` (s): one period after the state that was read."""
-    return st.t + arm.robot.period

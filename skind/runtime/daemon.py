@@ -33,7 +33,7 @@ from skind.api.goals import Goal
 from skind.config import SkindConfig
 from skind.control.limiter import CommandMonitor
 from skind.errors import GoalError, SkindError
-from skind.runtime.builder import Components, attach_emulator, build_components
+from skind.runtime.builder import Components, build_components
 from skind.runtime.cycle import ControlCycle, max_abs
 from skind.runtime.ports import JointRecorder, Mode
 from skind.runtime.sdnotify import Notifier
@@ -189,8 +189,6 @@ class Daemon(ControlCycle):
             self.c.perception.open()  # a virtual bus delivers only to buses open when sent
         if arm.lifecycle is Lifecycle.UNCONFIGURED:
             arm.configure()
-        if self.c.emulator is None:
-            attach_emulator(self.c, self.cfg)
         if arm.read(self.state) is not HalStatus.OK:
             raise SkindError(f"{arm.name}: first read failed: {arm.last_error}")
         arm.activate()
