@@ -54,13 +54,13 @@ from collections.abc import Sequence
 from typing import Any, Final, NamedTuple
 
 import numpy as np
-from numpy.lib.stride_tricks import as_strided
 from numpy.typing import NDArray
 
 from hal.jit import kernel
 from hal.skin import DIST_FAULT
 from hal.types import BoolArray, FloatArray, Int8Array, IntArray
-from skind.model.kinematics import Kinematics
+from skind.model.geometry import closest_on_segment
+from skind.model.kinematics import SE3_DOUBLES, Kinematics, placement_view
 from skind.perception.layout import ResolvedLayout
 from skind.perception.self_filter import CapsuleSelfFilter, SelfFilter
 from skind.types import ObstacleCloud
@@ -83,9 +83,6 @@ VELOCITY_MAX: Final = 2.0
 VELOCITY_DEADBAND: Final = 0.03
 #: weight of the newest difference in the smoothed approach speed
 VELOCITY_ALPHA: Final = 0.5
-
-#: doubles per pinocchio SE3 in ``data.oMf``: a column-major 3x3 rotation, then the translation
-_SE3_DOUBLES: Final = 12
 
 #: The localizer's per-sensor state: one record per sensor in one preallocated structured
 #: array (the public arrays are views of its fields); the kernels read ``tab[i].point[2]``.
@@ -331,13 +328,9 @@ def _place_rows(
                 dx = x - cap_c[k, 0]
                 dy = y - cap_c[k, 1]
                 dz = z - cap_c[k, 2]
-                h = cap_h[k]
-                zc = min(max(dx * ux + dy * uy + dz * uz, -h), h)
-                ex = dx - zc * ux
-                ey = dy - zc * uy
-                ez = dz - zc * uz
+                _, d2 = closest_on_segment(dx, dy, dz, ux, uy, uz, cap_h[k])
                 r = max(cap_r[k] + cap_margin, 0.0)
-                if ex * ex + ey * ey + ez * ez <= r * r:
+                if d2 <= r * r:
                     tab[sensor].pub = 0
                     tab[sensor].not_self = 0
                     break
@@ -650,7 +643,7 @@ class Localizer:
         self.velocity_dt_max = 2.5 / max(layout.rates.prox_rate_hz, 1e-9)
         self._max_frame = max(fids, default=-1)
         self._data: Any = None
-        self._frames = np.zeros((0, _SE3_DOUBLES))
+        self._frames = np.zeros((0, SE3_DOUBLES))
         self._copy_frames = False
         self._bind(kin)
         self._warm_up()
@@ -685,27 +678,16 @@ class Localizer:
         buffer of the same layout at every update.
         """
         data = kin.data
-        oMf = data.oMf
-        nf = len(oMf)
+        nf = len(data.oMf)
         if self._max_frame >= nf:
             raise ValueError(f"the kinematics has {nf} frames, the skin needs {self._max_frame}")
-        rots = [oMf[k].rotation for k in range(nf)]
-        poss = [oMf[k].translation for k in range(nf)]
-        base = int(rots[0].__array_interface__["data"][0]) if nf else 0
-        step = _SE3_DOUBLES * 8
-        contiguous = nf > 0 and all(
-            int(r.__array_interface__["data"][0]) == base + step * k
-            and int(p.__array_interface__["data"][0]) == base + step * k + 72
-            and r.flags.f_contiguous
-            and r.dtype == np.float64
-            for k, (r, p) in enumerate(zip(rots, poss, strict=True))
-        )
         self._data = data  # keeps the placements alive as long as the view
-        if zero_copy and contiguous:
-            self._frames = as_strided(rots[0], shape=(nf, _SE3_DOUBLES), strides=(step, 8))
+        view = placement_view(data.oMf) if zero_copy else None
+        if view is not None:
+            self._frames = view
             self._copy_frames = False
         else:
-            self._frames = np.zeros((nf, _SE3_DOUBLES))
+            self._frames = np.zeros((nf, SE3_DOUBLES))
             self._copy_frames = True
         self._used_frames = sorted({int(k) for k in self._tab["frame"]})
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from skind.api.server import ZenohInterface
-from skind.perception.localizer import SkinPerception
+from skind.perception.stage import SkinPerception
 from skind.runtime.daemon import Daemon
 from skind.runtime.ports import ApiServer, Closable, DaemonPort, JointRecorder, Mode, Perception
 from skind.tools.recording import Recorder
