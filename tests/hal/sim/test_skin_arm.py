@@ -48,7 +48,6 @@ class FakeArm(ArmBackend):
         self.log = log
         self.t = 0.0
         self.q = np.array(PANDA_Q_READY)
-        self.world: Any = None
         self.reconnects = 0
 
     def _on_configure(self) -> None:
@@ -87,8 +86,9 @@ class FakeArm(ArmBackend):
     def diagnostics(self) -> dict[str, float | int | str | None]:
         return {"fake": 1}
 
-    def poll_reconnect(self) -> None:
+    def poll_reconnect(self, now: float | None = None) -> bool:
         self.reconnects += 1
+        return True
 
 
 class FakeEmulator:
