@@ -48,7 +48,6 @@ class FakeArm(ArmBackend):
         self.log = log
         self.t = 0.0
         self.q = np.array(PANDA_Q_READY)
-        self.world: Any = None
         self.reconnects = 0
 
     def _on_configure(self) -> None:
@@ -87,8 +86,9 @@ class FakeArm(ArmBackend):
     def diagnostics(self) -> dict[str, float | int | str | None]:
         return {"fake": 1}
 
-    def poll_reconnect(self) -> None:
+    def poll_reconnect(self, now: float | None = None) -> bool:
         self.reconnects += 1
+        return False
 
 
 class FakeEmulator:
@@ -102,6 +102,11 @@ class FakeEmulator:
 
     def close(self) -> None:
         self.log.append("close emulator")
+
+
+def lifecycle(arm: ArmBackend) -> Lifecycle:
+    """The wrapper's lifecycle state, read afresh (each call may change it)."""
+    return arm.lifecycle
 
 
 def _arm(log: list[Any], kinematic: bool = False) -> tuple[EmulatedSkinArm, list[Any]]:
@@ -121,13 +126,13 @@ def test_lifecycle_and_cycle_are_the_wrapped_backends() -> None:
     inner = arm.inner
     assert isinstance(inner, FakeArm)
     assert (arm.name, arm.clock, arm.robot) == ("fake", ClockKind.SIM, SPEC)
-    assert arm.emulator is None and arm.lifecycle is Lifecycle.UNCONFIGURED
+    assert arm.emulator is None and lifecycle(arm) is Lifecycle.UNCONFIGURED
     arm.configure()
     # the emulator is built once the backend is configured, in the backend's world
     assert log == ["configure", "attach"] and worlds == [None]
-    assert arm.lifecycle is Lifecycle.INACTIVE is inner.lifecycle
+    assert lifecycle(arm) is Lifecycle.INACTIVE is lifecycle(inner)
     arm.activate()
-    assert arm.lifecycle is Lifecycle.ACTIVE is inner.lifecycle
+    assert lifecycle(arm) is Lifecycle.ACTIVE is lifecycle(inner)
     st = JointState.zeros(7)
     assert arm.read(st) is HalStatus.OK and st.q[0] == PANDA_Q_READY[0]
     assert arm.write(np.zeros(7)) is HalStatus.ERROR
@@ -137,14 +142,14 @@ def test_lifecycle_and_cycle_are_the_wrapped_backends() -> None:
     arm.poll_reconnect()
     assert inner.reconnects == 1
     arm.deactivate()
-    assert arm.lifecycle is Lifecycle.INACTIVE is inner.lifecycle
+    assert lifecycle(arm) is Lifecycle.INACTIVE is lifecycle(inner)
     with pytest.raises(Exception, match="configure"):
         arm.configure()  # the wrapped backend's state machine refuses it
     log.clear()
     arm.shutdown()
     arm.shutdown()
     assert log == ["shutdown", "close emulator"]
-    assert arm.lifecycle is Lifecycle.FINALIZED
+    assert lifecycle(arm) is Lifecycle.FINALIZED
 
 
 def test_advance_steps_the_backend_then_ticks_the_skin_one_period_after_the_read() -> None:
