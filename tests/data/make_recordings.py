@@ -2,7 +2,7 @@
 
     PYTHONPATH=. python tests/data/make_recordings.py [OUT_DIR]
 
-Each session is recorded the way the daemon's lockstep loop runs (skind/daemon.py): cycle k
+Each session is recorded the way the daemon's lockstep loop runs (skind/runtime/cycle.py): cycle k
 reads the state at t_k, the skin is received and localized at t_k, the joints are recorded, then
 the world moves to t_{k+1} and the emulator sends what the skin measured there, stamped t_{k+1}.
 While recording, the same perception code runs live, and what it produced each cycle (points,
@@ -12,7 +12,7 @@ unknown sensors) and the final driver counters are saved next to the session (``
 Sessions (default layout: 162 sensors on the default channels ``skin0``/``skin1``):
 
 * ``skin_sphere_silent``: 1.0 s, joints 1 and 4 swinging, a sphere (r = 0.12 m) at
-  (0, 0.40, 0.60) m; unit 5 on bus skin0 goes silent at t = 0.6 s.
+  (0, 0.40, 0.60) m; unit 4 on bus skin0 goes silent at t = 0.6 s.
 * ``skin_faults_imu``: 0.5 s at rest, IMU streaming on, 5 % of frames dropped and 2 % corrupted
   between t = 0.15 s and 0.35 s.
 """
@@ -28,19 +28,16 @@ from typing import Any
 
 import numpy as np
 
-from hal.sim_world import SimWorld
-from hal.skin_emulator import SkinEmulator, open_emulator_buses
+from hal.sim.emulator import SkinEmulator, open_emulator_buses
+from hal.sim.world import SimWorld
 from skind.config import PANDA_Q_READY
-from skind.kinematics import Kinematics, resolve_urdf
-from skind.localization import SkinPerception
-from skind.recording import Recorder
-from skind.skin_layout import (
-    SkinConfig,
-    SkinRates,
-    emulated_units,
-    resolve_layout,
-    source_buses,
-)
+from skind.config.skin import SkinConfig, SkinRates
+from skind.model.kinematics import Kinematics, resolve_urdf
+from skind.perception.layout import resolve_layout
+from skind.perception.source import source_buses
+from skind.perception.stage import SkinPerception
+from skind.runtime.simulation import emulated_units
+from skind.tools.recording import Recorder
 from skind.types import ObstacleCloud
 
 HERE = Path(__file__).resolve().parent
@@ -150,7 +147,7 @@ def record(
 def main(argv: list[str]) -> int:
     root = Path(argv[1]) if len(argv) > 1 else HERE
     layout = resolve_layout(SkinConfig())
-    silent = layout.unit_by_id("skin0", 5)
+    silent = layout.unit_by_id("skin0", 4)
 
     def silence(emu: SkinEmulator, t: float) -> None:
         if t >= 0.6:
