@@ -50,7 +50,6 @@ def lockstep(cycles: int, controller: str) -> dict[str, float]:
         for _ in range(100):  # warm-up: every sensor reports once
             d.cycle()
         t0 = time.perf_counter()
-        world_s = []
         for k in range(cycles):
             if k % 1500 == 0:
                 _goal(k // 1500, d)
@@ -59,7 +58,6 @@ def lockstep(cycles: int, controller: str) -> dict[str, float]:
         comp, _, _ = d.stats.window(d.stats.count - cycles)
         p50, p99 = np.percentile(comp, [50, 99]).tolist()
         mx = float(comp.max())
-        del world_s
         return {
             "p50_us": p50 * 1e6,
             "p99_us": p99 * 1e6,

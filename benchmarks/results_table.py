@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 CONTROLLERS = ("qp", "flacco", "none")
 
@@ -27,7 +28,7 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("bench-out"))
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
-    results: dict[str, dict[str, dict[str, object]]] = {}
+    results: dict[str, dict[str, dict[str, Any]]] = {}
     summaries: dict[str, str] = {}
     commands: list[str] = []
     for c in CONTROLLERS:

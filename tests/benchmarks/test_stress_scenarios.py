@@ -31,14 +31,14 @@ def test_stress_scenarios_are_seeded_valid_and_within_bounds(tmp_path: Path) -> 
     assert len(a) == 12 and [p.name for p in a] == [p.name for p in b]
     assert [p.read_text() for p in a] == [p.read_text() for p in b]  # same seed, same files
     assert [p.read_text() for p in a] != [p.read_text() for p in c]
-    assert len(collect_scenarios([tmp_path / "a"])) == 12  # what skind bench would run
+    assert len(collect_scenarios([str(tmp_path / "a")])) == 12  # what skind bench would run
     r = load_config().robot
     kin = Kinematics(r.urdf, r.joints, r.tool.link, r.tool.xyz, r.tool.rpy)
     body = BodyModel(kin, r.body)
     for path in a:
         sc = load_scenario(path)
         (ob,) = sc.obstacle
-        assert ob.shape == "sphere" and 0.05 <= ob.radius <= 0.10
+        assert ob.shape == "sphere" and ob.radius is not None and 0.05 <= ob.radius <= 0.10
         kin.update(np.asarray(sc.q0))
         body.update(kin)
         for t in np.linspace(0.0, sc.duration, 200):
@@ -55,7 +55,7 @@ def test_reach_scenarios_have_a_reachable_goal_and_a_way_past_the_obstacle(
     a = generate(tmp_path / "a", 7, 9, "reach")
     b = generate(tmp_path / "b", 7, 9, "reach")
     assert [p.read_text() for p in a] == [p.read_text() for p in b]
-    assert len(collect_scenarios([tmp_path / "a"])) == 9
+    assert len(collect_scenarios([str(tmp_path / "a")])) == 9
     r = load_config().robot
     kin = Kinematics(r.urdf, r.joints, r.tool.link, r.tool.xyz, r.tool.rpy)
     body = BodyModel(kin, r.body)

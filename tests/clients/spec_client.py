@@ -24,6 +24,7 @@ import queue
 import sys
 import time
 import uuid
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
@@ -60,7 +61,7 @@ def state_problems(s: Any) -> list[str]:
     if not isinstance(s, dict):
         return [f"not a JSON object: {s!r}"]
     out = []
-    checks = {
+    checks: dict[str, Callable[[Any], bool]] = {
         "t": is_number,
         "seq": lambda v: isinstance(v, int) and not isinstance(v, bool),
         "mode": lambda v: v in MODES,
@@ -209,7 +210,7 @@ def run(args: argparse.Namespace, c: Client, checks: Checks, summary: dict[str, 
     def reached(s: dict[str, Any]) -> bool:
         if s.get("goal_id") != goal_id or s.get("mode") != "reached":
             return False
-        return math.dist(s["ee_position"], target) <= args.tolerance
+        return bool(math.dist(s["ee_position"], target) <= args.tolerance)
 
     final = c.wait_state(
         lambda s: reached(s) or (s.get("mode") == "fault" and s.get("goal_id") == goal_id),

@@ -2,6 +2,7 @@
 
 import math
 import struct
+from collections.abc import Callable
 
 import can
 import pytest
@@ -123,9 +124,9 @@ def test_status_layout() -> None:
         (lambda: make_message(0x80, b"\x00" * 9), r"at most 8 bytes"),
     ],
 )
-def test_encoders_reject_bad_arguments_naming_them(call: object, match: str) -> None:
+def test_encoders_reject_bad_arguments_naming_them(call: Callable[[], object], match: str) -> None:
     with pytest.raises(ValueError, match=match):
-        call()  # type: ignore[operator]
+        call()
 
 
 def test_numpy_integers_are_accepted() -> None:

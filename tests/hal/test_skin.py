@@ -135,7 +135,8 @@ def test_filters_set_after_open_are_honoured(
         # python-can's recv(timeout=0) returns None for a refused frame (it takes it off the
         # queue), which ends that bus's drain: each poll gets past one refused frame
         assert [src.poll(1.0 + 0.001 * k) for k in range(4)] == [0, 0, 2, 0]
-        assert src.readers[unit.bus].bus.queue.empty()  # type: ignore[attr-defined]
+        bus = src.readers[unit.bus].bus
+        assert isinstance(bus, VirtualBus) and bus.queue.empty()
         assert src.counters().frames == 2
     finally:
         src.close()

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import socket
+import subprocess
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from skind.config import SkindConfig, load_config
+from skind.perception.stage import SkinPerception
+from skind.runtime.daemon import Daemon
 
 
 def free_port() -> int:
@@ -33,6 +36,13 @@ def config_with(overrides: dict[str, Any], base: SkindConfig | None = None) -> S
     return SkindConfig.model_validate(data)
 
 
+def skin_perception(d: Daemon) -> SkinPerception:
+    """The daemon's perception stage (the skin's, in every daemon these tests build)."""
+    perception = d.c.perception
+    assert isinstance(perception, SkinPerception)
+    return perception
+
+
 @pytest.fixture
 def endpoint() -> str:
     return f"tcp/127.0.0.1:{free_port()}"
@@ -43,7 +53,9 @@ def write_toml(path: Path, text: str) -> Path:
     return path
 
 
-def wait_for_port(port: int, timeout: float = 60.0, proc: object = None) -> None:
+def wait_for_port(
+    port: int, timeout: float = 60.0, proc: subprocess.Popen[Any] | None = None
+) -> None:
     """Block until something accepts TCP connections on 127.0.0.1:``port``."""
     import time
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import threading
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -48,7 +49,7 @@ def _wait_mode(
     modes: tuple[str, ...],
     timeout: float = 20.0,
     goal_id: str | None = None,
-) -> dict:
+) -> dict[str, Any]:
     st = wait_for_state(
         session,
         "skind",

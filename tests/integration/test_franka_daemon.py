@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import numpy as np
 import pytest
+import zenoh
 
 pytest.importorskip("pylibfranka")
 
@@ -54,7 +56,9 @@ def daemon(sim: FrankySim, endpoint: str) -> Iterator[Daemon]:
         assert not th.is_alive()
 
 
-def _state(session, pred, timeout: float = 30.0) -> dict:  # type: ignore[no-untyped-def]
+def _state(
+    session: zenoh.Session, pred: Callable[[dict[str, Any]], bool], timeout: float = 30.0
+) -> dict[str, Any]:
     st = wait_for_state(session, "skind", "panda", pred, timeout=timeout)
     assert st is not None
     return st

@@ -10,9 +10,10 @@ import pytest
 from hal.sim.emulator import SkinEmulator
 from skind.api.goals import Goal
 from skind.errors import GoalError
-from skind.runtime.daemon import Daemon, Mode
+from skind.runtime.daemon import Daemon
+from skind.runtime.ports import Mode
 from skind.runtime.simulation import skin_emulator
-from tests.integration.conftest import config_with
+from tests.integration.conftest import config_with, skin_perception
 
 
 @pytest.fixture
@@ -23,7 +24,7 @@ def daemon() -> Iterator[Daemon]:
     try:
         for _ in range(100):  # every sensor reports once
             d.cycle()
-        assert d.c.perception.n_unknown == 0
+        assert skin_perception(d).n_unknown == 0
         yield d
     finally:
         d.close()
@@ -58,7 +59,7 @@ def test_silent_unit_stops_the_arm_within_limits_and_a_new_goal_resumes(daemon: 
     stale_after = d.cfg.skin.stale_after
     run(d, stale_after + 0.03)
     assert d.mode in (Mode.STOPPING, Mode.STOPPED)
-    assert d.c.perception.n_unknown == unit.n_sensors
+    assert skin_perception(d).n_unknown == unit.n_sensors
     assert d.stop_cause is not None and "unknown" in d.stop_cause
     run(d, 1.0)
     assert d.mode == Mode.STOPPED
@@ -70,7 +71,7 @@ def test_silent_unit_stops_the_arm_within_limits_and_a_new_goal_resumes(daemon: 
     # the unit comes back: once its data is fresh a new goal is taken and reached
     emu.silent_units.clear()
     run(d, 0.1)
-    assert d.c.perception.n_unknown == 0
+    assert skin_perception(d).n_unknown == 0
     d.submit_goal(goal("g3", (0.45, 0.0, 0.45)))
     run(d, 4.0)
     assert d.mode == Mode.REACHED
@@ -86,7 +87,7 @@ def test_quiet_bus_stops_the_arm(daemon: Daemon) -> None:
     run(d, 1.5)
     assert d.mode == Mode.STOPPED
     bus1 = [u for u in emulator(d).units if u.bus == 1]
-    assert d.c.perception.n_unknown == sum(u.n_sensors for u in bus1)
+    assert skin_perception(d).n_unknown == sum(u.n_sensors for u in bus1)
 
 
 def test_faulted_sensor_counts_as_unknown(daemon: Daemon) -> None:
@@ -96,4 +97,4 @@ def test_faulted_sensor_counts_as_unknown(daemon: Daemon) -> None:
     emulator(d).stuck_sensors.add(5)
     run(d, 0.2)
     assert d.mode in (Mode.STOPPING, Mode.STOPPED)
-    assert d.c.perception.n_unknown >= 1
+    assert skin_perception(d).n_unknown >= 1

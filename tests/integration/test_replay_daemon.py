@@ -4,17 +4,19 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from hal.interface import HalStatus
-from skind.runtime.daemon import Daemon, Mode
-from tests.integration.conftest import config_with
+from skind.runtime.daemon import Daemon
+from skind.runtime.ports import Mode
+from tests.integration.conftest import config_with, skin_perception
 from tests.support import DATA
 
 
-def replay_daemon(session: Path) -> tuple[Daemon, dict]:  # type: ignore[type-arg]
+def replay_daemon(session: Path) -> tuple[Daemon, dict[str, Any]]:
     meta = json.loads((session / "session.json").read_text())
     cfg = config_with(
         {"hal": {"backend": "replay", "replay": {"path": str(session)}}, "skin": meta["skin"]}
@@ -41,7 +43,7 @@ def test_daemon_replays_points_unknowns_and_counters(name: str) -> None:
             d.cycle()
             if d.mode == Mode.FAULT:
                 break
-            n_unknown.append(d.c.perception.n_unknown)
+            n_unknown.append(skin_perception(d).n_unknown)
             n_points.append(d.c.cloud.n)
             pts = d.c.cloud.valid_points
             if len(pts):
@@ -63,6 +65,6 @@ def test_daemon_replays_points_unknowns_and_counters(name: str) -> None:
         assert max(n_points) > 0
         assert np.percentile(surface_err, 95) < 0.01
         # the driver counters are those of the live run
-        assert d.c.perception.source.counters().as_dict() == meta["expected"]["counters"]
+        assert skin_perception(d).source.counters().as_dict() == meta["expected"]["counters"]
     finally:
         d.close()

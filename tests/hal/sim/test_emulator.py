@@ -4,6 +4,7 @@ decoder and the localizer, all in simulated time."""
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import Any
 
 import can
 import numpy as np
@@ -41,7 +42,7 @@ class Rig:
         kin: Kinematics,
         cfg: SkinConfig,
         stale_after: float | None = None,
-        **emu_kwargs: object,
+        **emu_kwargs: Any,
     ) -> None:
         self.world = world
         self.kin = kin
@@ -54,7 +55,7 @@ class Rig:
             emulated_units(self.layout, world.link_index),
             buses,
             owns_buses=True,
-            **emu_kwargs,  # type: ignore[arg-type]
+            **emu_kwargs,
         )
         self.body = BodyModel(kin, BodyConfig())
         self.loc = Localizer(
@@ -544,7 +545,7 @@ def test_sensing_world_reads_what_the_meshes_read(
     world.add_box((0.3, 0.3, 0.02), (0.45, 0.0, 0.02))
     units = emulated_units(layout, world.link_index)
     emus: list[SkinEmulator] = []
-    listen: list[list[can.Bus]] = []
+    listen: list[list[can.BusABC]] = []
     try:
         for mode in ("sensing", "meshes"):
             channels = [f"{b.channel}-{mode}" for b in layout.buses]

@@ -201,7 +201,7 @@ def test_closed_form_capsule_hits_match_bullet_capsules() -> None:
     radius = rng.uniform(0.03, 0.09, n_caps)
     ref = pb.connect(pb.DIRECT)
     robot = 7
-    sw = SensingWorld(floor=None, robot=robot, rows=[0] * n_caps, a=a, b=b, radius=radius)
+    sw = SensingWorld(floor=None, robot=robot, rows=[0] * n_caps, a=a, b=b, radius=radius.tolist())
     try:
         sw.place_robot(np.array([[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]]))
         np.testing.assert_allclose(sw.segments, np.concatenate([a, b]))

@@ -41,7 +41,7 @@ from skind.config import IkConfig, Workspace, ZenohConfig
 from skind.errors import ConfigError, GoalError, SkindError
 from tests.support import ROOT
 
-STATE_FIELDS = {
+STATE_FIELDS: dict[str, type | tuple[type, ...]] = {
     "t": float,
     "seq": int,
     "mode": str,
@@ -147,7 +147,7 @@ def client(server: object, endpoint: str) -> Iterator[zenoh.Session]:
 
 def get_one(session: zenoh.Session, key: str, payload: bytes | None) -> zenoh.Reply:
     kwargs: dict[str, Any] = {} if payload is None else {"payload": payload}
-    replies = list(session.get(key, timeout=5.0, **kwargs))
+    replies: list[zenoh.Reply] = list(session.get(key, timeout=5.0, **kwargs))
     assert len(replies) == 1, replies
     return replies[0]
 
@@ -606,7 +606,10 @@ def test_bad_prefix_and_config_file(tmp_path: Path) -> None:
         ' listen: { endpoints: ["tcp/127.0.0.1:8"] } }'
     )
     conf = build_zenoh_config(ZenohConfig(config_file=str(good), listen=(), mode="client"))
-    get = lambda key: json.loads(conf.get_json(key))  # noqa: E731
+
+    def get(key: str) -> Any:
+        return json.loads(conf.get_json(key))
+
     assert get("connect/endpoints") == ["tcp/127.0.0.1:9"]  # kept from the file
     assert get("listen/endpoints") == ["tcp/127.0.0.1:8"]
     assert get("mode") == "client"

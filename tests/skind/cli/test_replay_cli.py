@@ -63,10 +63,10 @@ def build_log(path: Path) -> dict[str, int]:
     """Write the log; return the counters the spec implies."""
     msgs: list[can.Message] = []
 
-    def add(aid: int, data: bytes, **kw: object) -> None:
+    def add(aid: int, data: bytes, **kw: bool) -> None:
         msgs.append(
             can.Message(arbitration_id=aid, data=data, is_extended_id=False, dlc=len(data), **kw)
-        )  # type: ignore[arg-type]
+        )
 
     assert crc8_j1850(b"123456789") == 0x4B
     add(*prox(1, 0, 0, (100, 200, 300)))  # accepted

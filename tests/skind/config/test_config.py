@@ -77,7 +77,7 @@ def test_not_toml_and_missing_file(tmp_path: Path) -> None:
 def test_config_is_frozen() -> None:
     cfg = load_config()
     with pytest.raises(Exception, match="frozen"):
-        cfg.loop.rate_hz = 5.0  # type: ignore[misc]
+        cfg.loop.rate_hz = 5.0
 
 
 def _skind(*args: str) -> subprocess.CompletedProcess[str]:

@@ -225,7 +225,7 @@ def test_damped_solve_matches_numpy(m: int, ik_config: IkConfig, limits: JointLi
         # det(J J^T) = w^2 up to its rounding, which grows with |J J^T|^m near a singularity
         A = J @ J.T
         det_ref = max(np.linalg.det(A), 0.0)
-        scale = np.linalg.norm(A, 2) ** m
+        scale = float(np.linalg.norm(A, 2) ** m)
         assert ik.manipulability**2 == pytest.approx(det_ref, rel=1e-9, abs=1e-13 * scale)
     assert not ik.solve_task(J, np.full(m, np.nan), q0, out)
 

@@ -35,10 +35,11 @@ def _mdh(a: float, d: float, alpha: float, theta: float) -> np.ndarray:
 
 
 def dh_flange(q: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
+    T: np.ndarray = np.eye(4)
     for (a, d, alpha), theta in zip(DH, q, strict=True):
         T = T @ _mdh(a, d, alpha, theta)
-    return T @ _mdh(0.0, FLANGE_D, 0.0, 0.0)
+    T = T @ _mdh(0.0, FLANGE_D, 0.0, 0.0)
+    return T
 
 
 def random_q(rng: np.random.Generator) -> np.ndarray:

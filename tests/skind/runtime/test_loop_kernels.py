@@ -93,10 +93,10 @@ def test_tracker_twist_matches_numpy(orientation: bool) -> None:
     for _ in range(100):
         quat = rng.normal(size=4)
         quat /= np.linalg.norm(quat)
-        tr.set_goal(rng.normal(0.0, 0.3, 3), quat if orientation else None, 0.25)
+        tr.set_goal(rng.normal(0.0, 0.3, 3).tolist(), quat.tolist() if orientation else None, 0.25)
         p = tr.position + rng.normal(0.0, 1.0, 3) * rng.choice([1e-3, 0.05, 0.5])
         q2 = quat + rng.normal(0.0, rng.choice([0.01, 0.5]), 4)
-        R = quat_to_matrix(q2 / np.linalg.norm(q2))
+        R = quat_to_matrix((q2 / np.linalg.norm(q2)).tolist())
         want, err, ang = ref_twist(tr, p, R)
         got = tr.update(p, R)
         assert got is tr.xdot
