@@ -34,6 +34,7 @@ __all__ = [
     "send_goal",
     "send_recover",
     "send_stop",
+    "wait_for_daemon",
     "wait_for_state",
     "zenoh_error_text",
 ]
@@ -109,6 +110,61 @@ def open_client_session(endpoint: str = DEFAULT_ENDPOINT, mode: str = "client") 
             f"cannot connect to {endpoint} (is skind running and listening there?): "
             f"{zenoh_error_text(exc)}"
         ) from None
+
+
+def wait_for_daemon(
+    endpoint: str,
+    prefix: str,
+    robot: str,
+    timeout: float,
+    on_wait: Callable[[], None] | None = None,
+    poll: float = 0.25,
+) -> zenoh.Session:
+    """Open a client session once the daemon's liveliness token (``<prefix>/<robot>/alive``) is up.
+
+    The daemon declares the token only when its loop runs and its skin has reported, so a goal
+    sent right after this returns is taken. Until then (a first start compiles the numba kernels
+    for tens of seconds) the endpoint may refuse connections or answer without the token: both
+    are retried every ``poll`` seconds.
+
+    Args:
+        endpoint: the daemon's locator, e.g. ``tcp/127.0.0.1:7447``.
+        prefix: the daemon's key prefix (``zenoh.prefix``).
+        robot: the robot's name (``robot.name``).
+        timeout: how long to wait (s).
+        on_wait: called once, when the first attempt finds no daemon (e.g. to print a line).
+        poll: interval between attempts (s).
+
+    Returns:
+        The open session; close it (or use it as a context manager).
+
+    Raises:
+        NoDaemonError: no token appeared within ``timeout``.
+    """
+    key = f"{prefix}/{robot}/alive"
+    deadline = time.monotonic() + timeout
+    waited = False
+    last = "nothing answered"
+    while True:
+        try:
+            session = open_client_session(endpoint)
+        except NoDaemonError as exc:
+            last = str(exc)
+        else:
+            try:
+                replies = session.liveliness().get(key, timeout=max(poll, 0.1))
+                if any(r.ok is not None for r in replies):
+                    return session
+                last = f"{endpoint} answers, but no {key} token is declared"
+            except zenoh.ZError as exc:
+                last = zenoh_error_text(exc)
+            session.close()
+        if time.monotonic() >= deadline:
+            raise NoDaemonError(f"no skind daemon became ready within {timeout:g} s: {last}")
+        if not waited and on_wait is not None:
+            on_wait()
+        waited = True
+        time.sleep(poll)
 
 
 def _endpoint_hint(session: zenoh.Session) -> str:

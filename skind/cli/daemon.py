@@ -10,6 +10,7 @@ import time
 from typing import Any
 
 from skind.config import load_config
+from skind.errors import SkindError
 
 #: goals the demo client cycles through (m, base frame): around the front of the Panda
 DEMO_GOALS: tuple[tuple[float, float, float], ...] = (
@@ -31,6 +32,13 @@ def register(sub: Any) -> None:
     p = sub.add_parser("demo", help="the daemon on the embedded default plus a goal client")
     p.add_argument("--config", help="TOML file (default: config/sim.toml)")
     p.add_argument("--forever", action="store_true", help="cycle the goals until SIGINT")
+    p.add_argument(
+        "--wait",
+        type=float,
+        default=180.0,
+        metavar="S",
+        help="how long the client waits for the daemon to become ready (s, default 180)",
+    )
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("check-config", help="validate a file and print the resolved config")
@@ -70,13 +78,23 @@ def cmd_demo(args: argparse.Namespace) -> int:
     stop = threading.Event()
     result: dict[str, Any] = {"reached": 0, "sent": 0}
 
-    def client() -> None:
-        from skind.api.client import open_client_session, send_goal, wait_for_state
+    def client_goals() -> None:
+        from skind.api.client import send_goal, wait_for_daemon, wait_for_state
         from skind.errors import GoalError
 
         endpoint = (cfg.zenoh.listen or ("tcp/127.0.0.1:7447",))[0]
-        time.sleep(1.0)  # let the daemon open its session; send_goal retries anyway
-        with open_client_session(endpoint) as session:
+
+        def waiting() -> None:
+            print(
+                f"demo: waiting for skind on {endpoint} (a first start compiles the numba "
+                f"kernels, up to a minute; giving up after {args.wait:g} s)",
+                flush=True,
+            )
+
+        session = wait_for_daemon(
+            endpoint, cfg.zenoh.prefix, cfg.robot.name, args.wait, on_wait=waiting
+        )
+        with session:
             while not stop.is_set():
                 for goal in DEMO_GOALS:
                     if stop.is_set():
@@ -108,7 +126,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
                     time.sleep(0.5)
                 if not args.forever:
                     break
-        stop.set()
+
+    def client() -> None:
+        """The goal client; whatever ends it (its last goal, an error) ends the demo."""
+        try:
+            client_goals()
+        except SkindError as exc:
+            print(f"demo: error: {exc}", flush=True)
+            result["error"] = str(exc)
+        finally:
+            stop.set()
 
     th = threading.Thread(target=client, name="skind-demo-client", daemon=True)
 
@@ -125,7 +152,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     stop.set()
     th.join(timeout=5.0)
     print(f"demo: {result['reached']} of {result['sent']} goals reached", flush=True)
-    if result["sent"] and result["reached"] == 0:
+    if "error" in result or result["reached"] == 0:
         print("demo: no goal was reached", file=sys.stderr)
         return 1
     return status
