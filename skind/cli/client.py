@@ -3,7 +3,8 @@
 They talk to a running daemon over Zenoh (``shared/spec/zenoh-api.md``) and print the replies
 as JSON lines on stdout. Exit status: 0 when the request was accepted (with ``goal --wait``:
 the goal was reached), 1 when the daemon refused it (or the goal ended without being reached),
-2 when no daemon answered.
+2 when no daemon answered. Each first waits (``--ready-timeout``) for the daemon's liveliness
+token, which it declares once its loop runs and its skin has reported.
 """
 
 from __future__ import annotations
@@ -14,14 +15,16 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+import zenoh
+
 from skind.api.client import (
     DEFAULT_ENDPOINT,
     DaemonError,
     StateTimeoutError,
-    open_client_session,
     send_goal,
     send_recover,
     send_stop,
+    wait_for_daemon,
     wait_for_state,
 )
 from skind.errors import GoalError
@@ -51,7 +54,31 @@ def _common(timeout: float) -> argparse.ArgumentParser:
         metavar="S",
         help=f"seconds to wait for the daemon's answer (default {timeout:g})",
     )
+    group.add_argument(
+        "--ready-timeout",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="seconds to wait for the daemon to be ready, i.e. its liveliness token "
+        "(a first start compiles kernels; default 30)",
+    )
     return common
+
+
+def _session(args: argparse.Namespace) -> zenoh.Session:
+    """A session to a ready daemon: one that has declared ``<prefix>/<robot>/alive``."""
+
+    def waiting() -> None:
+        print(
+            f"skind {args.command}: waiting for skind on {args.endpoint} "
+            f"(up to {args.ready_timeout:g} s; a first start compiles kernels)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return wait_for_daemon(
+        args.endpoint, args.prefix, args.robot, args.ready_timeout, on_wait=waiting
+    )
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -113,7 +140,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def _goal(args: argparse.Namespace) -> int:
-    with open_client_session(args.endpoint) as session:
+    with _session(args) as session:
         try:
             reply = send_goal(
                 session,
@@ -155,7 +182,7 @@ def _goal(args: argparse.Namespace) -> int:
 
 
 def _command(args: argparse.Namespace, send: Callable[..., dict[str, Any]]) -> int:
-    with open_client_session(args.endpoint) as session:
+    with _session(args) as session:
         try:
             reply = send(session, args.prefix, args.robot, timeout=args.timeout)
         except DaemonError as exc:
@@ -175,7 +202,7 @@ def _recover(args: argparse.Namespace) -> int:
 
 
 def _state(args: argparse.Namespace) -> int:
-    with open_client_session(args.endpoint) as session:
+    with _session(args) as session:
         state = wait_for_state(session, args.prefix, args.robot, lambda _s: True, args.timeout)
     _print(state)
     return 0

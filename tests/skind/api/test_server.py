@@ -509,10 +509,12 @@ def test_cli_goal_stop_recover_state(
     assert cli_main(["recover", *common]) == 1
     assert json.loads(capsys.readouterr().out)["error"] == "cause still present"
 
-    assert (
-        cli_main(["goal", "0.4", "0", "0.5", "--robot", "ghost", "--timeout", "0.3", *common]) == 2
-    )
-    assert "no skind daemon answered on skind/ghost/goal" in capsys.readouterr().err
+    ghost = ["--robot", "ghost", "--timeout", "0.3", "--ready-timeout", "0.5", *common]
+    assert cli_main(["goal", "0.4", "0", "0.5", *ghost]) == 2
+    err = capsys.readouterr().err
+    assert "skind goal: waiting for skind on" in err
+    assert "no skind daemon became ready within 0.5 s" in err
+    assert "no skind/ghost/alive token" in err
 
 
 def test_cli_goal_wait_and_state(
