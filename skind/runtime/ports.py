@@ -1,7 +1,7 @@
 """The runtime's seams: what the daemon uses of its stages, and what it offers the API server.
 
 Typed as protocols, so the daemon depends on these shapes rather than on the classes that fill
-them (:class:`~skind.perception.localizer.SkinPerception`,
+them (:class:`~skind.perception.stage.SkinPerception`,
 :class:`~skind.api.server.ZenohInterface`, :class:`~skind.tools.recording.Recorder`); mypy
 checks the real classes against them where the builder and the daemon wire them up.
 """
