@@ -35,6 +35,19 @@ def test_systemd_unit_verifies_without_any_warning(tmp_path: Path) -> None:
     assert res.stderr.strip() == "", res.stderr
 
 
+def test_systemd_unit_runs_quiet_with_a_log_level() -> None:
+    unit = (ROOT / "systemd" / "skind.service").read_text()
+    (exec_start,) = [line for line in unit.splitlines() if line.startswith("ExecStart=")]
+    args = exec_start.removeprefix("ExecStart=").split()
+    assert args[:3] == ["/opt/skind/bin/skind", "--log-level", "info"]
+    assert args[3] == "run" and "--quiet" in args[4:]
+    # the command line the unit runs parses (the flags exist)
+    from skind.cli import build_parser
+
+    ns = build_parser().parse_args(args[1:])
+    assert ns.quiet is True and ns.log_level == "info" and ns.config == "/etc/skind/skind.toml"
+
+
 def test_notifier_sends_ready_watchdog_stopping(tmp_path: Path) -> None:
     path = tmp_path / "notify.sock"
     server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
