@@ -7,9 +7,17 @@ Modes (:class:`~skind.runtime.ports.Mode`, published in ``state.mode``)::
     moving/reached --a skin sensor unknown--> stopping (protective stop)
     any --read/write failure--> fault --recover (backend's recovery, re-activation)--> idle
 
-The loop thread owns the mode; the API's threads only queue commands (a ``deque``) and read the
-mode. Start: configure and activate the arm, hold it until every skin sensor has reported (at
-most ``SETTLE_S``), then open the API. End: a ruckig brake to rest, then deactivate.
+The loop thread owns the mode; the API's threads only queue commands (a ``deque`` of at most
+``COMMAND_QUEUE``; a full queue refuses the command) and read the mode. Entering ``fault``
+drops every queued command, and in ``fault`` nothing is queued (a goal is refused, a stop has
+nothing to stop): recovery starts from ``idle`` with an empty queue and replays nothing.
+
+Start: configure and activate the arm, hold it until every skin sensor has reported (at most
+``SETTLE_S``), then open the API. End: a ruckig brake to rest, then deactivate.
+
+systemd (:mod:`skind.runtime.sdnotify`): ``WATCHDOG=1`` every half ``WatchdogSec`` while the
+loop thread cycles, in ``fault`` too (the watchdog guards a hung loop, not a faulted robot);
+``STATUS=`` whenever the mode or its cause changes, sent by the loop thread after that cycle.
 """
 
 from __future__ import annotations
@@ -19,7 +27,6 @@ import gc
 import logging
 import math
 import signal
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -45,6 +52,8 @@ log = logging.getLogger("skind")
 #: at start-up, the loop holds the arm up to this long (s, loop clock) for every skin sensor to
 #: report before it opens Zenoh: a client that sees the daemon alive can send a goal at once
 SETTLE_S = 1.0
+#: commands (goals, stops) the API's threads may queue for the loop before one is refused
+COMMAND_QUEUE = 64
 
 
 @dataclass
@@ -95,12 +104,22 @@ class Daemon(ControlCycle):
         self.read_timeouts = 0
         self.controller_fallbacks = 0
         self._commands: collections.deque[tuple[str, Goal | None]] = collections.deque()
+        #: held by the API's threads to queue a command and by the loop to enter fault, so no
+        #: command slips into the queue between the mode check and the fault's drop
+        self._submit_lock = threading.Lock()
+        #: commands dropped on entering fault, and refused because the queue was full
+        self.dropped_commands = 0
+        self.refused_commands = 0
         self._recovery: _Recovery | None = None
         self._recover_lock = threading.Lock()
         self._stop_event = threading.Event()
         self._target = np.zeros(n)
         self._state_every = max(1, round(cfg.loop.rate_hz / cfg.zenoh.state_rate_hz))
         self._last_watchdog = 0.0
+        self._watchdog_interval = self.notifier.watchdog_interval
+        #: mode and stop cause of the last STATUS= sent (None: none sent yet)
+        self._status_mode: Mode | None = None
+        self._status_cause: str | None = None
         self._points_t = -math.inf
         max_abs(self.state.dq)  # compile before the first cycle
         self.t = 0.0
@@ -116,20 +135,41 @@ class Daemon(ControlCycle):
         return self._mode
 
     def submit_goal(self, goal: Goal) -> None:
-        """Queue a goal; GoalError if the daemon cannot take one now."""
-        if self._mode == Mode.FAULT:
-            raise GoalError(f"daemon is in fault: {self.fault}; call recover first")
-        unknown = self.c.perception.n_unknown if self.c.perception is not None else 0
-        if unknown:
-            raise GoalError(
-                f"protective stop: {unknown} skin sensors report no valid data "
-                "(stale, faulted or never received); the goal is refused until data is fresh"
-            )
-        self._commands.append(("goal", goal))
+        """Queue a goal; GoalError if the daemon cannot take one now (fault, stale skin, full)."""
+        with self._submit_lock:
+            if self._mode == Mode.FAULT:
+                raise GoalError(f"daemon is in fault: {self.fault}; call recover first")
+            unknown = self.c.perception.n_unknown if self.c.perception is not None else 0
+            if unknown:
+                raise GoalError(
+                    f"protective stop: {unknown} skin sensors report no valid data "
+                    "(stale, faulted or never received); the goal is refused until data is fresh"
+                )
+            if len(self._commands) >= COMMAND_QUEUE:
+                self.refused_commands += 1
+                raise GoalError(self._queue_full())
+            self._commands.append(("goal", goal))
 
     def submit_stop(self) -> None:
-        """Queue a controlled stop."""
-        self._commands.append(("stop", None))
+        """Queue a controlled stop; in ``fault`` nothing moves, so nothing is queued.
+
+        Raises:
+            SkindError: the command queue is full.
+
+        """
+        with self._submit_lock:
+            if self._mode == Mode.FAULT:
+                return  # replayed after recovery, it would turn the recovered idle into stopped
+            if len(self._commands) >= COMMAND_QUEUE:
+                self.refused_commands += 1
+                raise SkindError(self._queue_full())
+            self._commands.append(("stop", None))
+
+    def _queue_full(self) -> str:
+        return (
+            f"command queue full: {len(self._commands)} commands wait for the control loop "
+            f"(at most {COMMAND_QUEUE}); the command is refused"
+        )
 
     def recover(self) -> str:
         """Clear a fault: the backend's error recovery, then re-activation by the loop thread.
@@ -168,6 +208,11 @@ class Daemon(ControlCycle):
                 "compute_us_max": mx,
                 "overruns": self.stats.overruns,
                 "read_timeouts": self.read_timeouts,
+            },
+            "commands": {
+                "queued": len(self._commands),
+                "dropped_in_fault": self.dropped_commands,
+                "refused_queue_full": self.refused_commands,
             },
             "command": self.monitor.as_dict(),
             "controller": {
@@ -219,7 +264,7 @@ class Daemon(ControlCycle):
         t_end = self.state.t + SETTLE_S
         while perception.n_unknown and not self._stop_event.is_set() and self.state.t < t_end:
             self._paced_cycle(timer, host_paced)
-            self._watchdog()
+            self._notify()
         if perception.n_unknown:
             log.warning(
                 "%d skin sensors still silent after %.1f s; goals are refused until they report",
@@ -256,21 +301,28 @@ class Daemon(ControlCycle):
         t_end = None if duration is None else self.state.t + duration
         self._settle(timer, host_paced)
         self.open_telemetry()
-        self.notifier.ready(status="control loop running")
+        self._status_mode, self._status_cause = self._mode, self.stop_cause
+        self.notifier.ready(status=self.status_text())
         while not self._stop_event.is_set():
             self._paced_cycle(timer, host_paced)
             if max_cycles is not None and self.cycles >= max_cycles:
                 break
             if t_end is not None and self.t >= t_end:
                 break
-            self._watchdog()
+            self._notify()
         self._brake_to_rest(timer)
+        self._notify()
         arm.deactivate()
 
     # -- faults --------------------------------------------------------------------------------
     def _enter_fault(self, why: str) -> None:
         self.fault = why
-        self._mode = Mode.FAULT
+        with self._submit_lock:
+            self._mode = Mode.FAULT
+            dropped = [
+                kind if goal is None else f"{kind} {goal.id}" for kind, goal in self._commands
+            ]
+            self._commands.clear()
         self.c.tracker.clear()
         self.goal_id = None
         self.c.limiter.reset(np.zeros(self.arm.n_dof))
@@ -279,6 +331,9 @@ class Daemon(ControlCycle):
         except Exception as exc:  # a dead link may refuse even this; the fault text stays
             log.warning("deactivate after fault: %s", exc)
         log.error("fault: %s", why)
+        if dropped:
+            self.dropped_commands += len(dropped)
+            log.info("fault: dropped %d queued commands: %s", len(dropped), ", ".join(dropped))
         self._offer_state()
 
     def _fault_cycle(self) -> None:
@@ -324,14 +379,34 @@ class Daemon(ControlCycle):
             if host_paced:
                 timer.wait()
             self.cycle()
+            self._notify()
         self._offer_state()
 
-    def _watchdog(self) -> None:
-        interval = self.notifier.watchdog_interval
+    def status_text(self) -> str:
+        """``mode=<mode>``, plus the fault or stop cause in parentheses when there is one."""
+        mode = self._mode
+        if mode is Mode.FAULT:
+            cause = self.fault
+        elif mode in (Mode.STOPPING, Mode.STOPPED):
+            cause = self.stop_cause
+        else:
+            cause = None
+        return f"mode={mode}" if cause is None else f"mode={mode} ({cause})"
+
+    def _notify(self) -> None:
+        """After a cycle, on the loop thread: STATUS= on a change, WATCHDOG=1 when due.
+
+        Two identity comparisons when nothing changed (a fault's text changes only with the
+        mode); the text is built and sent only on a change.
+        """
+        if self._mode is not self._status_mode or self.stop_cause is not self._status_cause:
+            self._status_mode, self._status_cause = self._mode, self.stop_cause
+            self.notifier.notify(status=self.status_text())
+        interval = self._watchdog_interval
         if interval is None:
             return
         now = time.monotonic()
-        if now - self._last_watchdog >= interval and self._mode != Mode.FAULT:
+        if now - self._last_watchdog >= interval:
             self._last_watchdog = now
             self.notifier.watchdog()
 
@@ -358,7 +433,7 @@ def run_daemon(
     try:
         daemon.start()
         for w in apply_realtime(cfg.loop.rt):
-            print(f"skind: warning: {w}", file=sys.stderr, flush=True)
+            log.warning("%s", w)
         if printer is not None:
             printer.start()
         daemon.run(duration=duration)
