@@ -213,16 +213,15 @@ class ZenohInterface:
         self._token = s.liveliness().declare_token(self.keys.alive)
 
     def close(self) -> None:
-        """Withdraw the token, stop the threads and close the session; safe to call twice.
+        """Stop serving, publish the last state, withdraw the token, close; safe to call twice.
 
         A running recovery is given up to ``RECOVER_JOIN_TIMEOUT`` seconds to send its reply.
+        The newest state (the daemon's last, e.g. ``stopped``) is put before the token goes, so
+        a client that sees the daemon leave has seen its final state.
         """
         if self._closed:
             return
         self._closed = True
-        if self._token is not None:
-            self._undeclare(self._token)
-            self._token = None
         for queryable in self._queryables:
             self._undeclare(queryable)
         self._queryables = []
@@ -235,6 +234,10 @@ class ZenohInterface:
         if self._thread is not None:
             self._thread.join()
             self._thread = None
+            self._publish_pending()
+        if self._token is not None:
+            self._undeclare(self._token)
+            self._token = None
         for pub in (self._pub_state, self._pub_points, self._pub_diag):
             if pub is not None:
                 self._undeclare(pub)
@@ -343,22 +346,26 @@ class ZenohInterface:
         period = 1.0 / self._cfg.diagnostics_rate_hz
         next_diag = time.monotonic() + period
         while not self._stopping.wait(self._poll):
-            state = self._state
-            if state is not None and state is not self._state_taken:
-                self._state_taken = state
-                self._states_taken += 1
-                self._publish_state(state)
-            points = self._points
-            if points is not None and points is not self._points_taken:
-                self._points_taken = points
-                self._points_taken_n += 1
-                self._publish_points(points)
+            self._publish_pending()
             now = time.monotonic()
             if now >= next_diag:
                 self._publish_diagnostics()
                 next_diag += period
                 if next_diag <= now:
                     next_diag = now + period
+
+    def _publish_pending(self) -> None:
+        """Publish the newest state and points snapshots if not yet published."""
+        state = self._state
+        if state is not None and state is not self._state_taken:
+            self._state_taken = state
+            self._states_taken += 1
+            self._publish_state(state)
+        points = self._points
+        if points is not None and points is not self._points_taken:
+            self._points_taken = points
+            self._points_taken_n += 1
+            self._publish_points(points)
 
     def _put(self, pub: zenoh.Publisher | None, payload: bytes) -> bool:
         if pub is None:
@@ -482,6 +489,9 @@ class ZenohInterface:
             try:
                 self._port.submit_stop()
                 mode = self._port.mode
+            except SkindError as exc:  # refused on purpose (the command queue is full)
+                log.warning("stop refused: %s", exc)
+                self._reply_err(query, {"stopped": False, "error": str(exc)})
             except Exception as exc:
                 log.exception("stop request failed")
                 self._reply_err(query, {"stopped": False, "error": f"internal error: {exc!r}"})

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -11,9 +12,16 @@ import numpy as np
 import pytest
 import zenoh
 
-from skind.api.client import open_client_session, send_goal, send_stop, wait_for_state
+from skind.api.client import (
+    DaemonError,
+    open_client_session,
+    send_goal,
+    send_recover,
+    send_stop,
+    wait_for_state,
+)
 from skind.errors import GoalError
-from skind.runtime.daemon import Daemon
+from skind.runtime.daemon import COMMAND_QUEUE, Daemon
 from tests.integration.conftest import config_with, wait_for_port
 
 
@@ -140,3 +148,81 @@ def test_goal_refused_in_fault_names_the_fault(running: tuple[Daemon, zenoh.Sess
         send_goal(session, "skind", "panda", (0.45, 0.0, 0.45))
     st = _wait_mode(session, ("fault",))
     assert st["fault"] == "injected: test fault"
+
+
+def test_a_stop_sent_in_fault_is_answered_and_not_replayed_after_recovery(
+    running: tuple[Daemon, zenoh.Session],
+) -> None:
+    daemon, session = running
+    daemon._enter_fault("injected: test fault")
+    _wait_mode(session, ("fault",))
+    assert send_stop(session, "skind", "panda") == {"stopped": True, "mode": "fault"}
+    assert send_recover(session, "skind", "panda") == {"mode": "idle"}
+    _wait_mode(session, ("idle",))
+    # a replayed stop would show within a few cycles; watch a tenth of a second of states
+    end = time.monotonic() + 0.3
+    modes: set[str] = set()
+    while time.monotonic() < end:
+        st = wait_for_state(session, "skind", "panda", lambda s: True, timeout=2)
+        assert st is not None
+        modes.add(st["mode"])
+    assert modes == {"idle"} and daemon.stop_cause is None
+
+
+def test_the_last_state_before_shutdown_is_published(endpoint: str) -> None:
+    # 2 Hz: the telemetry thread polls every 0.25 s, so the final sample is still pending at
+    # close (before, close() stopped the thread without publishing it)
+    cfg = config_with(
+        {
+            "hal": {"pybullet": {"pacing": "realtime"}},
+            "zenoh": {"listen": [endpoint], "state_rate_hz": 2.0},
+        }
+    )
+    daemon = Daemon(cfg)
+    daemon.start()
+    th = threading.Thread(target=daemon.run, name="daemon-under-test")
+    th.start()
+    states: list[dict[str, Any]] = []
+    session = None
+    try:
+        wait_for_port(int(endpoint.rsplit(":", 1)[1]), timeout=30.0)
+        session = open_client_session(endpoint)
+        sub = session.declare_subscriber(
+            "skind/panda/state", lambda s: states.append(json.loads(s.payload.to_bytes()))
+        )
+        end = time.monotonic() + 20
+        while not states and time.monotonic() < end:
+            time.sleep(0.05)
+        assert states, "no state received"
+    finally:
+        daemon.request_stop()
+        th.join(timeout=20)
+        daemon.close()
+    assert not th.is_alive()
+    end = time.monotonic() + 5
+    while states[-1]["mode"] != "stopped" and time.monotonic() < end:
+        time.sleep(0.05)
+    sub.undeclare()
+    session.close()
+    assert states[-1]["mode"] == "stopped"
+    assert states[-1]["stop_cause"] == "daemon shutting down"
+
+
+def test_a_full_command_queue_refuses_a_stop_with_an_error_reply(endpoint: str) -> None:
+    cfg = config_with({"zenoh": {"listen": [endpoint]}})
+    daemon = Daemon(cfg)
+    try:
+        daemon.start()
+        daemon.open_telemetry()  # no loop runs: nothing takes the queued commands
+        for _ in range(COMMAND_QUEUE):
+            daemon.submit_stop()
+        with open_client_session(endpoint) as session:
+            with pytest.raises(DaemonError) as e:
+                send_stop(session, "skind", "panda")
+        assert e.value.reply == {
+            "stopped": False,
+            "error": "command queue full: 64 commands wait for the control loop (at most 64); "
+            "the command is refused",
+        }
+    finally:
+        daemon.close()
