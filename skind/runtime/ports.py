@@ -129,7 +129,7 @@ class DaemonPort(Protocol):
         ...
 
     def submit_goal(self, goal: Goal) -> None:
-        """Hand a validated goal to the loop; raise GoalError if refused (e.g. in ``fault``).
+        """Hand a validated goal to the loop; raise GoalError if refused (``fault``, full queue).
 
         The port alone decides whether the daemon's state allows a goal: the server does not
         check ``mode`` itself, so there is no window between a check and the submission.
@@ -137,7 +137,13 @@ class DaemonPort(Protocol):
         ...
 
     def submit_stop(self) -> None:
-        """Ask the loop for a controlled stop and hold."""
+        """Ask the loop for a controlled stop and hold (in ``fault`` the arm already holds).
+
+        Raises:
+            SkindError: the stop is refused (the command queue is full); the text goes to the
+                client.
+
+        """
         ...
 
     def recover(self) -> str:

@@ -56,6 +56,14 @@ def test_spec_client_against_skind_run(tmp_path: Path) -> None:
             os.killpg(daemon.pid, signal.SIGKILL)
             out, err = daemon.communicate()
     assert daemon.returncode == 0, err
+    # logging at info (the default): the API's lines reach stderr in the one console format
+    logged = err.splitlines()
+    assert any(
+        ln.startswith("INFO skind.api.server: goal spec-client-") and " accepted: " in ln
+        for ln in logged
+    ), err
+    assert any(ln.startswith("INFO skind.api.server: goal refused: ") for ln in logged), err
+    assert "INFO skind.api.server: stop requested (mode " in err, err
     # one status line per second: mode, EE position, loop p50/p99, overruns
     lines = [ln for ln in out.splitlines() if ln.startswith("t=")]
     assert lines, out
