@@ -9,7 +9,7 @@ import threading
 import time
 from typing import Any
 
-from skind.config import load_config
+from skind.config import SkindConfig, load_config
 from skind.errors import SkindError
 
 #: goals the demo client cycles through (m, base frame): around the front of the Panda
@@ -51,17 +51,34 @@ def register(sub: Any) -> None:
     p.set_defaults(func=cmd_check_config)
 
 
+def checked_config(path: str | None) -> SkindConfig:
+    """Load ``path`` (None: the embedded default) and run every check ``run`` depends on.
+
+    Raises:
+        ConfigError: the schema or a semantic check (:func:`skind.runtime.validation.validate`)
+            refuses the file; the message names it, the dotted key and what was expected.
+    """
+    from skind.runtime.validation import validate
+
+    cfg = load_config(path)
+    validate(cfg, path)
+    return cfg
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """Run the daemon."""
     from skind.runtime.daemon import run_daemon
 
-    cfg = load_config(args.config)
+    cfg = checked_config(args.config)
     return run_daemon(cfg, duration=args.duration, status_lines=not args.quiet)
 
 
 def cmd_check_config(args: argparse.Namespace) -> int:
-    """Validate a configuration file and print it resolved (defaults filled in) as JSON."""
-    cfg = load_config(args.file)
+    """Validate a configuration file and print it resolved (defaults filled in) as JSON.
+
+    It refuses what ``run`` refuses before opening anything (:func:`checked_config`).
+    """
+    cfg = checked_config(args.file)
     print(json.dumps(cfg.model_dump(mode="json"), indent=2))
     if args.build:
         from skind.runtime.builder import build_components
@@ -74,7 +91,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """Run the daemon with a client thread that sends goals over Zenoh and waits for each."""
     from skind.runtime.daemon import run_daemon
 
-    cfg = load_config(args.config)
+    cfg = checked_config(args.config)
     stop = threading.Event()
     result: dict[str, Any] = {"reached": 0, "sent": 0}
 

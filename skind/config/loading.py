@@ -57,6 +57,9 @@ def load_config(path: Path | str | None = None) -> SkindConfig:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(path, "<file>", f"cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        problem = f"not UTF-8 text: byte 0x{exc.object[exc.start]:02x} at offset {exc.start}"
+        raise ConfigError(path, "<file>", problem) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -26,7 +26,7 @@ def test_a_hal_error_is_one_line_with_status_2(
     assert main(["check-config", str(cfg), "--build"]) == 2
     err = capsys.readouterr().err
     assert err == (
-        "skind check-config: error: unknown HAL backend 'nope'; "
+        f"skind check-config: error: {cfg}: hal.backend: unknown HAL backend 'nope'; "
         "known backends: franka, pybullet, replay\n"
     )
 
