@@ -13,12 +13,13 @@ from __future__ import annotations
 import os
 import re
 from pathlib import Path
+from xml.etree import ElementTree
 
 import can
 import pinocchio as pin
 
 from hal.errors import HardwareInitError
-from hal.registry import backend_class, is_registered, known_backends
+from hal.registry import is_registered, known_backends
 from skind.api.keys import Keys
 from skind.api.session import build_zenoh_config
 from skind.config import SkindConfig
@@ -92,7 +93,11 @@ def _check_cross_fields(cfg: SkindConfig, path: Path | str | None) -> None:
 
 
 def _check_backend(cfg: SkindConfig, path: Path | str | None) -> None:
-    """The backend is registered and importable; a replay's session exists."""
+    """The backend is registered and a replay's session readable.
+
+    The backend is not imported (pybullet prints on import); one whose package is missing is
+    refused by ``run`` when it imports it.
+    """
     name = cfg.hal.backend
     if not is_registered(name):
         raise ConfigError(
@@ -100,10 +105,6 @@ def _check_backend(cfg: SkindConfig, path: Path | str | None) -> None:
             "hal.backend",
             f"unknown HAL backend {name!r}; known backends: {', '.join(known_backends())}",
         )
-    try:
-        backend_class(name)
-    except HardwareInitError as exc:
-        raise ConfigError(path, "hal.backend", str(exc)) from None
     if name == "replay":
         from hal.backends.replay import load_session
 
@@ -124,6 +125,13 @@ def _urdf_file(ref: str, key: str, path: Path | str | None) -> str:
         raise ConfigError(path, key, f"{ref!r} needs the package {exc.name!r}") from None
     if not os.path.isfile(file):
         raise ConfigError(path, key, f"URDF not found: {file}")
+    # parsed here first: urdfdom prints its parse errors to stderr, a second line
+    try:
+        root = ElementTree.parse(file).getroot()
+    except (ElementTree.ParseError, OSError) as exc:
+        raise ConfigError(path, key, f"{file} is not a URDF: {exc}") from None
+    if root.tag != "robot":
+        raise ConfigError(path, key, f"{file} is not a URDF: its root is <{root.tag}>, not <robot>")
     return file
 
 
