@@ -22,7 +22,7 @@ from hal.errors import HardwareInitError
 from hal.registry import is_registered, known_backends
 from skind.api.keys import Keys
 from skind.api.session import build_zenoh_config
-from skind.config import SkindConfig
+from skind.config import QpConfig, SkindConfig
 from skind.errors import ConfigError
 from skind.model.kinematics import Kinematics, resolve_urdf
 from skind.perception.layout import resolve_layout
@@ -79,17 +79,37 @@ def _check_cross_fields(cfg: SkindConfig, path: Path | str | None) -> None:
             "stale before the next one; expected at least that period (3 periods is usual)",
         )
     if cfg.controller.kind == "qp":
-        # the QP's discrete-time velocity damper needs xi T / (d_i - d_s) < 1 (algorithms.md)
-        qp = cfg.controller.qp
-        min_hz = qp.xi / (qp.d_influence - qp.d_safe)
-        if not cfg.loop.rate_hz > min_hz:
-            raise ConfigError(
-                path,
-                "loop.rate_hz",
-                f"{cfg.loop.rate_hz:g} Hz is too slow for the qp controller: its damper needs "
-                f"xi T / (d_i - d_s) < 1, i.e. a rate above {min_hz:g} Hz "
-                f"(xi {qp.xi} m/s, d_i {qp.d_influence} m, d_s {qp.d_safe} m)",
-            )
+        _check_damper_rate(cfg, path)
+
+
+def _check_damper_rate(cfg: SkindConfig, path: Path | str | None) -> None:
+    """The QP's discrete-time velocity damper needs xi T / (d_i - d_s) < 1.
+
+    The product has two causes; it is blamed on ``controller.qp.xi`` when a gain above its
+    default is what breaks it at the configured rate, else on ``loop.rate_hz`` (a period of
+    1000 s is a rate error, not a gain error).
+    """
+    qp = cfg.controller.qp
+    gap = qp.d_influence - qp.d_safe
+    rate = cfg.loop.rate_hz
+    if qp.xi / gap < rate:
+        return
+    default_xi = QpConfig.model_fields["xi"].default
+    where = f"(d_i {qp.d_influence} m, d_s {qp.d_safe} m)"
+    if qp.xi > default_xi and default_xi / gap < rate:
+        raise ConfigError(
+            path,
+            "controller.qp.xi",
+            f"{qp.xi} m/s is too fast for the damper at {rate:g} Hz: xi T / (d_i - d_s) must "
+            f"be below 1, i.e. xi below {rate * gap:g} m/s {where}",
+        )
+    raise ConfigError(
+        path,
+        "loop.rate_hz",
+        f"{rate:g} Hz is too slow for the qp controller: its damper needs "
+        f"xi T / (d_i - d_s) < 1, i.e. a rate above {qp.xi / gap:g} Hz (xi {qp.xi} m/s, "
+        f"{where[1:]}",
+    )
 
 
 def _check_backend(cfg: SkindConfig, path: Path | str | None) -> None:

@@ -60,6 +60,14 @@ def test_the_slowest_ring_sets_the_staleness_floor() -> None:
     validate(parse_config({"skin": {**base, "stale_after": 0.1}}), "f.toml")
 
 
+def test_a_too_fast_damper_gain_is_blamed_on_xi() -> None:
+    """At 1 kHz with d_i - d_s = 0.25 m, xi must stay below 250 m/s; the rate is not at fault."""
+    cfg = parse_config({"controller": {"qp": {"xi": 300.0}}})
+    with pytest.raises(ConfigError, match=r"^f\.toml: controller\.qp\.xi: .* xi below 250 m/s"):
+        validate(cfg, "f.toml")
+    validate(parse_config({"controller": {"qp": {"xi": 200.0}}}))
+
+
 def test_a_slower_damper_allows_a_slower_loop() -> None:
     """The rate floor is xi / (d_i - d_s); other controllers have none."""
     slow = {"loop": {"rate_hz": 3.0}}
