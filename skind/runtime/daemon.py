@@ -127,6 +127,8 @@ class Daemon(ControlCycle):
         self.closed = False
         #: the Zenoh interface is open (run() opens it once the skin has reported)
         self.telemetry_open = False
+        #: when the daemon was built (s, monotonic): "ready" is logged relative to it
+        self._t_created = time.monotonic()
 
     # -- DaemonPort (called from the API server's threads) ----------------------------------
     @property
@@ -303,6 +305,12 @@ class Daemon(ControlCycle):
         self.open_telemetry()
         self._status_mode, self._status_cause = self._mode, self.stop_cause
         self.notifier.ready(status=self.status_text())
+        log.info(
+            "ready %.1f s after start (a first start includes compiling the numba kernels): "
+            "control loop running%s",
+            time.monotonic() - self._t_created,
+            ", API open" if self.telemetry_open else "",
+        )
         while not self._stop_event.is_set():
             self._paced_cycle(timer, host_paced)
             if max_cycles is not None and self.cycles >= max_cycles:

@@ -64,6 +64,10 @@ def test_spec_client_against_skind_run(tmp_path: Path) -> None:
     ), err
     assert any(ln.startswith("INFO skind.api.server: goal refused: ") for ln in logged), err
     assert "INFO skind.api.server: stop requested (mode " in err, err
+    assert any(
+        ln.startswith("INFO skind: ready ") and "control loop running, API open" in ln
+        for ln in logged
+    ), err
     # one status line per second: mode, EE position, loop p50/p99, overruns
     lines = [ln for ln in out.splitlines() if ln.startswith("t=")]
     assert lines, out
