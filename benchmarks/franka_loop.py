@@ -31,15 +31,11 @@ import numpy as np
 import ruckig
 
 from hal.backends.franka import FrankaArm
-from hal.interface import HalStatus, JointState, RobotSpec
+from hal.interface import HalStatus, JointState
 from tests.franka_sim import (
-    FR3_DDDQ_MAX,
-    FR3_DDQ_MAX,
     FR3_DQ_MAX,
-    FR3_JOINTS,
-    FR3_Q_MAX,
-    FR3_Q_MIN,
     FR3_Q_START,
+    fr3_spec,
     franky_sim_server,
 )
 
@@ -47,21 +43,6 @@ DT = 0.001
 #: target velocity amplitude (rad/s) per joint and frequency (Hz) of the sinusoid.
 AMPLITUDE = (0.25, 0.15, 0.25, 0.2, 0.3, 0.3, 0.4)
 FREQUENCY = 0.2
-
-
-def spec() -> RobotSpec:
-    return RobotSpec(
-        name="fr3",
-        urdf="",
-        joints=FR3_JOINTS,
-        q_min=FR3_Q_MIN,
-        q_max=FR3_Q_MAX,
-        dq_max=FR3_DQ_MAX,
-        ddq_max=FR3_DDQ_MAX,
-        dddq_max=FR3_DDDQ_MAX,
-        q_home=FR3_Q_START,
-        period=DT,
-    )
 
 
 class Busy:
@@ -181,7 +162,7 @@ def main() -> None:
     args = ap.parse_args()
 
     def go(ip: str) -> list[tuple[str, dict[str, Any]]]:
-        arm = FrankaArm(spec(), ip=ip, realtime=args.realtime)
+        arm = FrankaArm(fr3_spec(DT), ip=ip, realtime=args.realtime)
         arm.configure()
         try:
             return scenarios(arm, args.duration, args.gil)

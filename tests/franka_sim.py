@@ -35,6 +35,8 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from hal.interface import RobotSpec
+
 ROBOT_PORT = 1337
 GRIPPER_PORT = 1338
 #: printed by franky-sim's main() right before its server loop runs.
@@ -244,3 +246,19 @@ def franky_sim_server(
         yield sim
     finally:
         sim.close()
+
+
+def fr3_spec(period: float = 0.001) -> RobotSpec:
+    """The HAL's description of franky-sim's FR3 (no URDF: the robot itself has the model)."""
+    return RobotSpec(
+        name="fr3",
+        urdf="",
+        joints=FR3_JOINTS,
+        q_min=FR3_Q_MIN,
+        q_max=FR3_Q_MAX,
+        dq_max=FR3_DQ_MAX,
+        ddq_max=FR3_DDQ_MAX,
+        dddq_max=FR3_DDDQ_MAX,
+        q_home=FR3_Q_START,
+        period=period,
+    )

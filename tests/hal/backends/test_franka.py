@@ -24,17 +24,14 @@ from hal.interface import (  # noqa: E402
     HalStatus,
     JointState,
     Lifecycle,
-    RobotSpec,
 )
 from tests.franka_sim import (  # noqa: E402
     FR3_DDDQ_MAX,
     FR3_DDQ_MAX,
     FR3_DQ_MAX,
-    FR3_JOINTS,
-    FR3_Q_MAX,
-    FR3_Q_MIN,
     FR3_Q_START,
     FrankySim,
+    fr3_spec,
     franky_sim_available,
     franky_sim_server,
     unused_loopback_ip,
@@ -52,21 +49,6 @@ ACC = 5.0
 JERK = 2500.0
 #: an upper bound on calls until a dead link shows (each blocks at most ~1 s in libfranka).
 MAX_CALLS_TO_NOTICE = 50
-
-
-def fr3_spec() -> RobotSpec:
-    return RobotSpec(
-        name="fr3",
-        urdf="",
-        joints=FR3_JOINTS,
-        q_min=FR3_Q_MIN,
-        q_max=FR3_Q_MAX,
-        dq_max=FR3_DQ_MAX,
-        ddq_max=FR3_DDQ_MAX,
-        dddq_max=FR3_DDDQ_MAX,
-        q_home=FR3_Q_START,
-        period=DT,
-    )
 
 
 class Recorder:
@@ -132,7 +114,7 @@ def sim() -> Iterator[FrankySim]:
 
 @pytest.fixture
 def arm(sim: FrankySim) -> Iterator[FrankaArm]:
-    a = FrankaArm(fr3_spec(), ip=sim.ip, realtime="ignore")
+    a = FrankaArm(fr3_spec(DT), ip=sim.ip, realtime="ignore")
     try:
         yield a
     finally:
@@ -173,7 +155,7 @@ class TestFrankaContract(ArmBackendContract):
 
     @pytest.fixture
     def arm(self, contract_sim: FrankySim) -> Iterator[ArmBackend]:
-        a = FrankaArm(fr3_spec(), ip=contract_sim.ip, realtime="ignore")
+        a = FrankaArm(fr3_spec(DT), ip=contract_sim.ip, realtime="ignore")
         try:
             yield a
         finally:
@@ -183,11 +165,11 @@ class TestFrankaContract(ArmBackendContract):
 def test_missing_pylibfranka_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "pylibfranka", None)
     with pytest.raises(HardwareInitError, match=r"skind\[franka\]"):
-        FrankaArm(fr3_spec(), ip="127.0.0.1", realtime="ignore")
+        FrankaArm(fr3_spec(DT), ip="127.0.0.1", realtime="ignore")
 
 
 def test_bad_address_gives_hardware_init_error() -> None:
-    arm = FrankaArm(fr3_spec(), ip=unused_loopback_ip(), realtime="ignore")
+    arm = FrankaArm(fr3_spec(DT), ip=unused_loopback_ip(), realtime="ignore")
     with pytest.raises(HardwareInitError, match=r"cannot connect.*libfranka.*refused"):
         arm.configure()
     assert arm.lifecycle is Lifecycle.UNCONFIGURED
@@ -198,7 +180,7 @@ def test_bad_address_gives_hardware_init_error() -> None:
     os.path.exists("/sys/kernel/realtime"), reason="real-time kernel: enforce would succeed"
 )
 def test_enforce_refuses_a_kernel_without_realtime(sim: FrankySim) -> None:
-    arm = FrankaArm(fr3_spec(), ip=sim.ip, realtime="enforce")
+    arm = FrankaArm(fr3_spec(DT), ip=sim.ip, realtime="enforce")
     with pytest.raises(HardwareInitError, match=r"realtime.*ignore"):
         arm.configure()
     arm.shutdown()
@@ -206,9 +188,9 @@ def test_enforce_refuses_a_kernel_without_realtime(sim: FrankySim) -> None:
 
 def test_invalid_arguments() -> None:
     with pytest.raises(HardwareInitError, match="realtime"):
-        FrankaArm(fr3_spec(), realtime="sometimes")
+        FrankaArm(fr3_spec(DT), realtime="sometimes")
     with pytest.raises(HardwareInitError, match="backoff"):
-        FrankaArm(fr3_spec(), reconnect_backoff=2.0, reconnect_backoff_max=1.0)
+        FrankaArm(fr3_spec(DT), reconnect_backoff=2.0, reconnect_backoff_max=1.0)
 
 
 def test_first_state_matches_the_sim(arm: FrankaArm) -> None:
@@ -397,7 +379,7 @@ def test_recover_reconnects_by_itself(sim: FrankySim, arm: FrankaArm) -> None:
 
 
 def test_shutdown_twice_and_calls_after_it(sim: FrankySim) -> None:
-    arm = FrankaArm(fr3_spec(), ip=sim.ip, realtime="ignore")
+    arm = FrankaArm(fr3_spec(DT), ip=sim.ip, realtime="ignore")
     arm.configure()
     st = JointState.zeros(7)
     arm.read(st)
@@ -415,7 +397,7 @@ def test_shutdown_twice_and_calls_after_it(sim: FrankySim) -> None:
 
 
 def test_cutoff_frequency_filters_the_commands(sim: FrankySim) -> None:
-    arm = FrankaArm(fr3_spec(), ip=sim.ip, realtime="ignore", cutoff_frequency=100.0)
+    arm = FrankaArm(fr3_spec(DT), ip=sim.ip, realtime="ignore", cutoff_frequency=100.0)
     rec = Recorder(arm._pf)
     arm._pf = rec
     try:

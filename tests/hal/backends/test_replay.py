@@ -16,40 +16,27 @@ import pytest
 
 from hal.backends.replay import END_OF_RECORDING, ReplayArm, load_session
 from hal.errors import HardwareInitError
-from hal.interface import ArmBackend, ClockKind, HalStatus, JointState, RobotSpec
+from hal.interface import ArmBackend, ClockKind, HalStatus, JointState
 from hal.registry import backend_class
 from hal.sim.emulator import SkinEmulator, open_emulator_buses
 from hal.sim.world import SimWorld
 from skind.config import (
-    PANDA_DDDQ_MAX,
-    PANDA_DDQ_MAX,
-    PANDA_DQ_MAX,
-    PANDA_Q_MAX,
-    PANDA_Q_MIN,
     PANDA_Q_READY,
+    SkindConfig,
 )
 from skind.config.skin import SkinConfig
-from skind.model.kinematics import Kinematics, resolve_urdf
+from skind.model.kinematics import Kinematics
 from skind.perception.layout import resolve_layout
 from skind.perception.source import source_buses
 from skind.perception.stage import SkinPerception
+from skind.runtime.builder import robot_spec
 from skind.runtime.simulation import emulated_units
 from skind.tools.recording import Recorder
 from skind.types import ObstacleCloud
 from tests.hal.backends.contract import ArmBackendContract
-from tests.support import DATA, JOINTS, ROOT, SIM_URDF, unique_channels
+from tests.support import DATA, JOINTS, ROOT, unique_channels
 
-SPEC = RobotSpec(
-    name="panda",
-    urdf=resolve_urdf(SIM_URDF),
-    joints=JOINTS,
-    q_min=PANDA_Q_MIN,
-    q_max=PANDA_Q_MAX,
-    dq_max=PANDA_DQ_MAX,
-    ddq_max=PANDA_DDQ_MAX,
-    dddq_max=PANDA_DDDQ_MAX,
-    q_home=PANDA_Q_READY,
-)
+SPEC = robot_spec(SkindConfig())
 
 
 @dataclass

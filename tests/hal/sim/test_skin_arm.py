@@ -2,39 +2,27 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
 import pybullet as pb
 import pytest
 
-from hal.interface import ArmBackend, ClockKind, HalStatus, JointState, Lifecycle, RobotSpec
+from hal.interface import ArmBackend, ClockKind, HalStatus, JointState, Lifecycle
 from hal.sim.skin_arm import EmulatedSkinArm
 from hal.sim.world import SimWorld
 from hal.types import FloatArray
 from skind.config import (
-    PANDA_DDDQ_MAX,
-    PANDA_DDQ_MAX,
-    PANDA_DQ_MAX,
-    PANDA_Q_MAX,
-    PANDA_Q_MIN,
     PANDA_Q_READY,
+    SkindConfig,
 )
 from skind.model.kinematics import resolve_urdf
-from tests.support import JOINTS, URDF
+from skind.runtime.builder import robot_spec
+from tests.support import URDF
 
-SPEC = RobotSpec(
-    name="panda",
-    urdf=resolve_urdf(URDF),
-    joints=JOINTS,
-    q_min=PANDA_Q_MIN,
-    q_max=PANDA_Q_MAX,
-    dq_max=PANDA_DQ_MAX,
-    ddq_max=PANDA_DDQ_MAX,
-    dddq_max=PANDA_DDDQ_MAX,
-    q_home=PANDA_Q_READY,
-    period=0.002,
-)
+#: the configured Panda, on the packaged model, at a 2 ms period
+SPEC = dataclasses.replace(robot_spec(SkindConfig()), urdf=resolve_urdf(URDF), period=0.002)
 
 
 class FakeArm(ArmBackend):
