@@ -25,10 +25,14 @@ import math
 import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import ruckig
+
+# the repository's root, for tests.franka_sim (the benchmark runs as a script from any folder)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hal.backends.franka import FrankaArm
 from hal.interface import HalStatus, JointState
